@@ -1,0 +1,216 @@
+"""NEaRConfig: every knob of NEaR, registered with LeRobot as policy type ``near``.
+
+Token k of a planning window holds the state at env time ``t + (k - (P - 1)) * state_stride``, where
+``t`` is the current step and ``P = prefix_length``: tokens ``0..P-1`` are the fixed prefix (token
+``P - 1`` is the current state), one goal token ``t_g`` is fixed to the goal state, and every other token
+is free (refined). The paper gives no hyperparameters; the defaults follow the measured starting point in
+the project's method notes (IRED/EBT-style energy, Diffusion-Veteran-style strided state tokens).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+OBS_GOAL = "observation.goal"
+ENERGY_HEADS = ("ae", "scalar")
+
+
+@PreTrainedConfig.register_subclass("near")
+@dataclass
+class NEaRConfig(PreTrainedConfig):
+    # --- Planning window (Eq. 1) ----------------------------------------------------------------------
+    # L tokens: 16 strided tokens span 120 env steps, enough for one reach-grasp-place of cube-single.
+    horizon: int = 16
+    # Env steps between tokens: 8 keeps a token gap small enough for a deterministic inverse model.
+    state_stride: int = 8
+    # P fixed prefix tokens (the current state last); the 28-d state already holds joint velocities.
+    prefix_length: int = 1
+
+    # --- Training mask and corruption (Eq. 3) ---------------------------------------------------------
+    # Goal token range used in training, inclusive; None means every token after the first free one
+    # (P + 1 .. L - 1), so that all inference candidates are seen in training.
+    train_goal_index_range: tuple[int, int] | None = None
+    # alpha = sigmoid(N(mean, std)): the SD3 logit-normal, a curriculum over corruption levels.
+    alpha_logit_mean: float = 0.0
+    alpha_logit_std: float = 1.0
+    # Share of samples corrupted with alpha = 0 (pure noise), the condition inference starts from (Eq. 9);
+    # the logit-normal alone puts ~1 % of its mass below alpha = 0.1.
+    pure_noise_prob: float = 0.25
+
+    # --- Refinement (Eq. 4-6, 11) ---------------------------------------------------------------------
+    # T gradient steps per training sample; 2 is the EBT default and the cost grows linearly with it.
+    num_train_refine_steps: int = 2
+    # T at inference; sweep it at eval time (cheap) with --policy.num_inference_refine_steps.
+    num_inference_refine_steps: int = 2
+    # eta. With the autoencoder energy, grad E ~ (x - f(x)) at init, so eta = 1 is one denoiser step.
+    refine_step_size: float = 1.0
+    # Learn eta (EBT S1 does); it is kept >= min_refine_step_size and excluded from weight decay.
+    learnable_step_size: bool = True
+    min_refine_step_size: float = 1e-3
+    # Smooth L1 transition point (Eq. 6), in normalized state units.
+    smooth_l1_beta: float = 1.0
+
+    # --- Energy E_theta(s; M) (Eq. 2) -----------------------------------------------------------------
+    # "ae": E = 0.5 * ||s - f(s; M)||^2 (IRED/RRR style, O(1) gradients at init, bounded below);
+    # "scalar": E = sum_k w . h_k with a zero-initialised head (EBT style; needs a large eta).
+    energy_head: str = "ae"
+    dim_model: int = 128
+    n_layers: int = 4
+    n_heads: int = 4
+    dim_feedforward: int = 512
+    dropout: float = 0.0
+
+    # --- Inverse dynamics (Eq. 7, 13) -----------------------------------------------------------------
+    # f(s_t, s_{t+j}, j / stride) -> a_t with j ~ U{1..stride}: it follows the plan's next token from
+    # any step between two replanning calls, so control stays closed-loop.
+    inverse_dynamics_hidden_dims: tuple[int, ...] = (256, 256, 256)
+    # Weight of the action loss in L = L_NEaR + w * L_action (Eq. 8); the paper uses 1.
+    action_loss_weight: float = 1.0
+
+    # --- Inference (Eq. 9-13) -------------------------------------------------------------------------
+    # Candidate goal indices t_g refined in parallel; None means P + 1 .. L - 1.
+    candidate_goal_indices: list[int] | None = None
+    # Noise draws per candidate (Fig. 4 uses 12); the plan with the lowest energy over all draws wins.
+    samples_per_candidate: int = 1
+    # K: replan every K env steps (receding horizon); half a token gap by default.
+    n_action_steps: int = 4
+    # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
+    # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option.
+    goal_dims: list[int] | None = None
+
+    # --- Normalization ----------------------------------------------------------------------------------
+    # z-scored states match the variance-preserving corruption sqrt(a) s + sqrt(1 - a) eps.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "STATE": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MIN_MAX,
+        }
+    )
+    # Floor on per-dim std so near-constant dims (a wrist joint, the cube quaternion) do not explode.
+    state_std_floor: float = 1e-2
+
+    # --- Optimizer / scheduler presets (used unless --use_policy_training_preset=false) ---------------
+    optimizer_lr: float = 3e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    optimizer_weight_decay: float = 0.01
+    optimizer_grad_clip_norm: float = 1.0
+    scheduler_warmup_steps: int = 500
+    scheduler_decay_steps: int = 100_000
+    scheduler_decay_lr: float = 3e-5
+
+    # Runs without a hub repo id must work: upload is opt-in.
+    push_to_hub: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        L, P = self.horizon, self.prefix_length
+        if P < 1 or L < P + 2:
+            raise ValueError(
+                f"NEaR needs horizon >= prefix_length + 2 (a prefix, a free token and a goal token); got "
+                f"horizon={L}, prefix_length={P}."
+            )
+        if self.state_stride < 1:
+            raise ValueError(f"state_stride must be >= 1, got {self.state_stride}.")
+        lo, hi = self.goal_index_bounds
+        if not P + 1 <= lo <= hi <= L - 1:
+            raise ValueError(
+                f"train_goal_index_range={self.train_goal_index_range} must lie in [{P + 1}, {L - 1}] "
+                f"(after the prefix and at least one free token)."
+            )
+        bad = [i for i in self.planning_goal_indices if not P + 1 <= i <= L - 1]
+        if bad:
+            raise ValueError(f"candidate_goal_indices {bad} are outside [{P + 1}, {L - 1}].")
+        if self.energy_head not in ENERGY_HEADS:
+            raise ValueError(f"energy_head must be one of {ENERGY_HEADS}, got {self.energy_head!r}.")
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}.")
+        if self.num_train_refine_steps < 1 or self.num_inference_refine_steps < 1:
+            raise ValueError("num_train_refine_steps and num_inference_refine_steps must be >= 1.")
+        if not 1 <= self.n_action_steps:
+            raise ValueError(f"n_action_steps must be >= 1, got {self.n_action_steps}.")
+        if not 0.0 <= self.pure_noise_prob <= 1.0:
+            raise ValueError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
+        if self.samples_per_candidate < 1:
+            raise ValueError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
+
+    # --- Derived -------------------------------------------------------------------------------------
+    @property
+    def goal_index_bounds(self) -> tuple[int, int]:
+        if self.train_goal_index_range is None:
+            return self.prefix_length + 1, self.horizon - 1
+        lo, hi = self.train_goal_index_range
+        return int(lo), int(hi)
+
+    @property
+    def planning_goal_indices(self) -> list[int]:
+        if self.candidate_goal_indices is None:
+            return list(range(self.prefix_length + 1, self.horizon))
+        return [int(i) for i in self.candidate_goal_indices]
+
+    @property
+    def token_offsets(self) -> list[int]:
+        """Env-step offset of each token from the current state (prefix tokens are negative)."""
+        return [(k - (self.prefix_length - 1)) * self.state_stride for k in range(self.horizon)]
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        # LeRobot's EpisodeAwareSampler skips these, so every sampled frame starts a full window.
+        return self.token_offsets[-1]
+
+    @property
+    def state_dim(self) -> int:
+        return self.robot_state_feature.shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.action_feature.shape[0]
+
+    # --- LeRobot contract -------------------------------------------------------------------------------
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+        )
+
+    def validate_features(self) -> None:
+        if self.robot_state_feature is None:
+            raise ValueError(
+                f"NEaR plans over states and needs a '{OBS_STATE}' input feature; the dataset or env provides "
+                f"{sorted(self.input_features)}."
+            )
+        if self.action_feature is None:
+            raise ValueError(f"NEaR needs an '{ACTION}' output feature for its inverse-dynamics model.")
+        if self.goal_dims is not None:
+            bad = [d for d in self.goal_dims if not 0 <= d < self.state_dim]
+            if bad or not self.goal_dims:
+                raise ValueError(
+                    f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim})."
+                )
+
+    @property
+    def observation_delta_indices(self) -> None:
+        # Windows are gathered from an in-memory copy of the dataset's states (see state_memory.py):
+        # LeRobot delta windows of 16 frames cost ~4 ms per item and would make training data-bound.
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,251 @@
+"""NEaRPolicy: the LeRobot glue around the energy model, the planner and the inverse-dynamics model.
+
+Training (``forward``) gathers strided state windows from an in-memory copy of the dataset (see
+state_memory.py), masks, corrupts and refines them (Eq. 1-6), and adds the inverse-dynamics loss
+(Eq. 7-8). Inference (``select_action``) plans every K env steps (Eq. 9-12) and acts through inverse
+dynamics on the current state at every step (Eq. 13), so control stays closed-loop between plans.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+
+from .configuration_near import OBS_GOAL, NEaRConfig
+from .energy import TrajectoryEnergy, boundary_mask, refine
+from .inverse_dynamics import InverseDynamics
+from .planning import Plan, plan
+from .processor_near import state_normalizer
+from .state_memory import StateMemory
+
+
+class NEaRPolicy(PreTrainedPolicy):
+    config_class = NEaRConfig
+    name = "near"
+
+    def __init__(self, config: NEaRConfig, dataset_meta=None, dataset_stats=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        d, a = config.state_dim, config.action_dim
+        self.energy = TrajectoryEnergy(
+            state_dim=d,
+            horizon=config.horizon,
+            dim=config.dim_model,
+            n_layers=config.n_layers,
+            n_heads=config.n_heads,
+            dim_feedforward=config.dim_feedforward,
+            dropout=config.dropout,
+            head=config.energy_head,
+        )
+        self.inverse_dynamics = InverseDynamics(d, a, tuple(config.inverse_dynamics_hidden_dims))
+        log_eta = torch.tensor(math.log(config.refine_step_size))
+        if config.learnable_step_size:
+            self.log_step_size = nn.Parameter(log_eta)
+        else:
+            self.register_buffer("log_step_size", log_eta)
+        goal_dims = None
+        if config.goal_dims is not None:
+            goal_dims = torch.zeros(d, dtype=torch.bool)
+            goal_dims[list(config.goal_dims)] = True
+        self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
+        self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
+        # Training data: a plain attribute, not a buffer, so checkpoints stay small and DDP never
+        # broadcasts it. Only built when LeRobot hands over the dataset (lerobot-train).
+        self.memory: StateMemory | None = None
+        if dataset_meta is not None and dataset_stats is not None:
+            self.memory = self._load_memory(dataset_meta, dataset_stats)
+        self.reset()
+
+    def _load_memory(self, dataset_meta, dataset_stats) -> StateMemory:
+        memory = StateMemory.from_dataset_meta(dataset_meta)
+        mode = self.config.normalization_mapping["STATE"]
+        normalize = state_normalizer(dataset_stats, mode, self.config.state_std_floor)
+        if memory.states.shape[1] != self.config.state_dim:
+            raise ValueError(
+                f"The dataset's states have {memory.states.shape[1]} dims, the config expects "
+                f"{self.config.state_dim}: train a fresh policy on this dataset instead of --policy.path."
+            )
+        return StateMemory(normalize(memory.states), memory.episode_start, memory.episode_end)
+
+    @property
+    def step_size(self) -> Tensor:
+        return self.log_step_size.exp().clamp(min=self.config.min_refine_step_size)
+
+    def get_optim_params(self) -> list[dict]:
+        # eta is a scale, not a weight: no weight decay on it.
+        others = [p for n, p in self.named_parameters() if n != "log_step_size"]
+        groups = [{"params": others}]
+        if self.config.learnable_step_size:
+            groups.append({"params": [self.log_step_size], "weight_decay": 0.0})
+        return groups
+
+    # ------------------------------------------------------------------------------------------------
+    # Training (Eq. 1-8)
+    # ------------------------------------------------------------------------------------------------
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        cfg = self.config
+        if self.memory is None:
+            raise RuntimeError(
+                "NEaR trains on state windows gathered from the dataset, but this policy was built without "
+                "one: create it with NEaRPolicy(config, dataset_meta=ds.meta, dataset_stats=ds.meta.stats) "
+                "(lerobot-train and make_policy(cfg, ds_meta=...) do this)."
+            )
+        state, action = batch[OBS_STATE], batch[ACTION]
+        if state.dim() != 2 or action.dim() != 2:
+            raise ValueError(
+                f"NEaR expects single frames ({OBS_STATE} (B, D), {ACTION} (B, A)), got {tuple(state.shape)} "
+                f"and {tuple(action.shape)}: its observation/action delta indices must stay None."
+            )
+        if not (torch.isfinite(state).all() and torch.isfinite(action).all()):
+            raise ValueError("NaN or inf in the training batch: check the dataset (lerobot-near-convert validates).")
+        memory = self.memory = self.memory.to(state.device)
+        index = batch["index"].to(state.device)
+        b, device = state.shape[0], state.device
+
+        # Eq. 1: a strided sub-trajectory around the sampled frame; prefix and one future goal stay fixed.
+        target = memory.gather(index, self.token_offsets)  # (B, L, D)
+        lo, hi = cfg.goal_index_bounds
+        goal_index = torch.randint(lo, hi + 1, (b,), device=device)
+        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, self.goal_dim_mask)
+
+        # Eq. 3: corrupt the free states, alpha ~ logit-normal, with a share of pure noise (alpha = 0).
+        alpha = torch.sigmoid(cfg.alpha_logit_mean + cfg.alpha_logit_std * torch.randn(b, device=device))
+        alpha = torch.where(torch.rand(b, device=device) < cfg.pure_noise_prob, torch.zeros_like(alpha), alpha)
+        alpha = alpha[:, None, None]
+        noisy = alpha.sqrt() * target + (1 - alpha).sqrt() * torch.randn_like(target)
+        start = torch.where(free, noisy, target)
+
+        # Eq. 4-6: T refinement steps, Smooth L1 on the free elements after every step, summed over steps.
+        steps = refine(
+            self.energy, start, target, free, token_types, self.step_size,
+            cfg.num_train_refine_steps, create_graph=self.training,
+        )  # fmt: skip
+        weight = free.to(state.dtype)
+        n_free = weight.sum(dim=(1, 2))
+        near_loss = sum(
+            (F.smooth_l1_loss(s.states, target, reduction="none", beta=cfg.smooth_l1_beta) * weight).sum(dim=(1, 2))
+            / n_free
+            for s in steps
+        )
+
+        # Eq. 7: inverse dynamics toward the state j in 1..stride steps ahead.
+        gap = torch.randint(1, cfg.state_stride + 1, (b,), device=device)
+        reached = memory.gather(index, gap[:, None])[:, 0]
+        predicted = self.inverse_dynamics(state, reached, gap / cfg.state_stride)
+        action_loss = F.mse_loss(predicted, action, reduction="none").mean(dim=1)
+
+        loss = near_loss + cfg.action_loss_weight * action_loss  # Eq. 8
+        logs = {
+            "near_loss": near_loss.mean().item(),
+            "action_loss": action_loss.mean().item(),
+            # E at the first step's input minus E at the last step's input (> 0: refinement descends).
+            "energy_drop": (steps[0].energy - steps[-1].energy).mean().item(),
+            "energy": steps[0].energy.mean().item(),
+            "energy_grad_norm": steps[0].grad_norm.mean().item(),
+            "step_size": self.step_size.item(),
+        }
+        return (loss.mean() if reduction == "mean" else loss), logs
+
+    # ------------------------------------------------------------------------------------------------
+    # Inference (Eq. 9-13)
+    # ------------------------------------------------------------------------------------------------
+    def reset(self):
+        """Forget the plan and the state history (LeRobot calls this at the start of every rollout)."""
+        self._plan: Plan | None = None
+        self._steps_since_plan = 0
+        self._episode_step = 0
+        self._history: deque[Tensor] = deque(maxlen=(self.config.prefix_length - 1) * self.config.state_stride + 1)
+        # One entry per replanning call: what Fig. 4 (energy over t_g) and Fig. 5 (chosen t_g) plot.
+        self.plan_log: list[dict] = []
+
+    def _inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        if OBS_GOAL not in batch:
+            raise ValueError(
+                f"NEaR plans toward a goal state but the batch has no '{OBS_GOAL}' (keys: {sorted(batch)}). "
+                "Evaluate with an env that provides it (--env.type=ogbench) or pass the goal state yourself."
+            )
+        state, goal = batch[OBS_STATE], batch[OBS_GOAL]
+        d = self.config.state_dim
+        if state.shape[-1] != d or goal.shape[-1] != d or state.dim() != 2 or goal.shape != state.shape:
+            raise ValueError(
+                f"NEaR expects {OBS_STATE} and {OBS_GOAL} of shape (B, {d}) (the checkpoint's state size), got "
+                f"{tuple(state.shape)} and {tuple(goal.shape)}."
+            )
+        if not (torch.isfinite(state).all() and torch.isfinite(goal).all()):
+            raise ValueError(f"NaN or inf in {OBS_STATE} or {OBS_GOAL}: the env or processor produced bad values.")
+        return state, goal
+
+    def _prefix(self) -> Tensor:
+        """The P prefix tokens from the state history, the oldest repeated until it is long enough."""
+        history = list(self._history)
+        tokens = []
+        for p in range(self.config.prefix_length):
+            back = (self.config.prefix_length - 1 - p) * self.config.state_stride
+            tokens.append(history[max(len(history) - 1 - back, 0)])
+        return torch.stack(tokens, dim=1)
+
+    def _make_plan(self, goal: Tensor) -> Plan:
+        cfg = self.config
+        # lerobot-eval runs select_action under inference_mode, which forbids the autograd that the
+        # refinement needs: leave it and work on ordinary copies of the inputs.
+        with torch.inference_mode(False):
+            return plan(
+                self.energy,
+                self._prefix().clone(),
+                goal.clone(),
+                cfg.planning_goal_indices,
+                cfg.horizon,
+                self.step_size.clone().detach(),
+                cfg.num_inference_refine_steps,
+                cfg.samples_per_candidate,
+                None if self.goal_dim_mask is None else self.goal_dim_mask.clone(),
+            )
+
+    def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
+        """Eq. 13 from any step after the plan: head for the next planned token, j steps away."""
+        cfg = self.config
+        token = min(cfg.prefix_length + steps_since_plan // cfg.state_stride, cfg.horizon - 1)
+        gap = cfg.state_stride - steps_since_plan % cfg.state_stride
+        fraction = torch.full((state.shape[0],), gap / cfg.state_stride, device=state.device)
+        return self.inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        state, goal = self._inputs(batch)
+        if self._history and self._history[-1].shape != state.shape:
+            self.reset()  # a new batch size means new episodes
+        self._history.append(state)
+        if self._plan is None or self._steps_since_plan >= self.config.n_action_steps:
+            self._plan = self._make_plan(goal)
+            self._steps_since_plan = 0
+            self.plan_log.append(
+                {
+                    "step": self._episode_step,
+                    "energies": self._plan.energies.cpu(),
+                    "goal_indices": self._plan.goal_indices.cpu(),
+                    "chosen_goal_index": self._plan.chosen_goal_index.cpu(),
+                }
+            )
+        action = self._act(state, self._plan, self._steps_since_plan)
+        self._steps_since_plan += 1
+        self._episode_step += 1
+        return action
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """A fresh plan's next K actions as seen from the current state, (B, K, A); changes no state."""
+        state, goal = self._inputs(batch)
+        saved = self._history
+        self._history = deque([state], maxlen=1)
+        try:
+            plan_ = self._make_plan(goal)
+        finally:
+            self._history = saved
+        return torch.stack([self._act(state, plan_, i) for i in range(self.config.n_action_steps)], dim=1)

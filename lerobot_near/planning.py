@@ -1,0 +1,59 @@
+"""Goal-directed planning as constrained energy minimisation (paper Eq. 9-12).
+
+Candidates differ in the token t_g that holds the goal; every candidate (and every noise draw of it)
+is refined in one batched pass, and the lowest-energy trajectory wins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .energy import TrajectoryEnergy, boundary_mask, refine
+
+
+@dataclass
+class Plan:
+    """The chosen trajectory per batch row, and what the choice was made from (Fig. 4 and 5)."""
+
+    trajectory: Tensor  # (B, L, D) normalized states, tau* of Eq. 12
+    energies: Tensor  # (B, C, N) final energy of every candidate t_g and noise draw
+    goal_indices: Tensor  # (C,) candidate t_g
+    chosen_goal_index: Tensor  # (B,) t_g of tau*
+
+
+def plan(
+    energy: TrajectoryEnergy,
+    prefix: Tensor,
+    goal: Tensor,
+    goal_indices: list[int],
+    horizon: int,
+    step_size: Tensor,
+    n_steps: int,
+    samples_per_candidate: int = 1,
+    goal_dims: Tensor | None = None,
+) -> Plan:
+    """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row."""
+    b, p, d = prefix.shape
+    c, n = len(goal_indices), samples_per_candidate
+    rows = b * c * n
+    candidates = torch.as_tensor(goal_indices, device=prefix.device)
+    goal_index = candidates[None, :, None].expand(b, c, n).reshape(rows)
+    fixed = prefix.new_zeros(rows, horizon, d)
+    fixed[:, :p] = prefix.repeat_interleave(c * n, dim=0)
+    fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
+    free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims)
+    start = torch.where(free, torch.randn_like(fixed), fixed)  # Eq. 9: masked states are pure noise
+    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False)[-1].states
+    with torch.no_grad():
+        final_energy = energy(final, free, token_types).view(b, c * n)
+    best = final_energy.argmin(dim=1)  # Eq. 12
+    trajectory = final.view(b, c * n, horizon, d)[torch.arange(b, device=prefix.device), best]
+    return Plan(
+        trajectory=trajectory.detach(),
+        energies=final_energy.view(b, c, n),
+        goal_indices=candidates,
+        chosen_goal_index=candidates[best // n],
+    )

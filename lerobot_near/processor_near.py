@@ -1,0 +1,113 @@
+"""Pre/post-processing for NEaR: validate inputs, normalize state, goal and action, un-normalize actions.
+
+The goal (``observation.goal``, the env's goal state) lives in state space, so it is normalized with the
+*state* statistics by its own registered step: LeRobot's fine-tuning path rewrites the standard
+``normalizer_processor`` features and would silently drop an extra key put there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from lerobot.configs import FeatureType, NormalizationMode, PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    NormalizerProcessorStep,
+    ObservationProcessorStep,
+    ProcessorStepRegistry,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+from lerobot.utils.constants import OBS_STATE
+
+from .configuration_near import OBS_GOAL, NEaRConfig
+
+
+def floor_state_std(stats: dict[str, dict[str, Any]] | None, floor: float) -> dict[str, dict[str, Any]] | None:
+    """Copy of ``stats`` with the state std floored, so near-constant dims stay well scaled."""
+    if not stats or OBS_STATE not in stats or "std" not in stats[OBS_STATE]:
+        return stats
+    out = dict(stats)
+    state = dict(stats[OBS_STATE])
+    std = state["std"]
+    state["std"] = torch.clamp(std, min=floor) if torch.is_tensor(std) else np.maximum(np.asarray(std), floor)
+    out[OBS_STATE] = state
+    return out
+
+
+def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
+    """The state normalization as a function of a tensor, identical to what the preprocessor applies.
+
+    The policy needs it for the states it gathers from its in-memory copy of the dataset (state_memory).
+    """
+    s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[OBS_STATE].items()}
+    eps = 1e-8  # NormalizerProcessorStep's default
+    if mode is NormalizationMode.MEAN_STD:
+        mean, std = s["mean"], torch.clamp(s["std"], min=floor)
+        return lambda x: (x - mean.to(x.device)) / (std.to(x.device) + eps)
+    if mode is NormalizationMode.MIN_MAX:
+        lo, hi = s["min"], s["max"]
+        return lambda x: 2 * (x - lo.to(x.device)) / (hi - lo + eps).to(x.device) - 1
+    if mode is NormalizationMode.IDENTITY:
+        return lambda x: x
+    raise ValueError(f"NEaR supports STATE normalization MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
+
+
+@ProcessorStepRegistry.register(name="near_input_validator")
+@dataclass
+class NEaRInputValidatorStep(ObservationProcessorStep):
+    """Fail early, with the fix in the message, on inputs the checkpoint cannot handle."""
+
+    state_dim: int = 0
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        for key in (OBS_STATE, OBS_GOAL):
+            value = observation.get(key)
+            if value is None:
+                if key == OBS_STATE:
+                    raise ValueError(f"NEaR needs '{OBS_STATE}' in its input; got keys {sorted(observation)}.")
+                continue
+            value = torch.as_tensor(value)
+            if self.state_dim and value.shape[-1] != self.state_dim:
+                raise ValueError(
+                    f"'{key}' has {value.shape[-1]} dims but this NEaR checkpoint was trained on "
+                    f"{self.state_dim}-dim states: use a checkpoint trained on this env/dataset, or retrain."
+                )
+            if not torch.isfinite(value).all():
+                raise ValueError(f"'{key}' contains NaN or inf values; check the env/dataset that produced it.")
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"state_dim": self.state_dim}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@ProcessorStepRegistry.register(name="near_goal_normalizer")
+@dataclass
+class GoalNormalizerProcessorStep(NormalizerProcessorStep):
+    """Normalizes ``observation.goal`` with the state statistics (saved under the goal key)."""
+
+
+def goal_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
+    return {OBS_GOAL: stats[OBS_STATE]} if stats and OBS_STATE in stats else None
+
+
+def make_near_pre_post_processors(config: NEaRConfig, dataset_stats: dict[str, dict[str, Any]] | None = None):
+    """LeRobot's default pipeline plus NEaR's input checks and goal normalization."""
+    stats = floor_state_std(dataset_stats, config.state_std_floor)
+    steps = make_default_policy_processor_steps(config, stats)
+    state_feature = config.input_features.get(OBS_STATE, PolicyFeature(FeatureType.STATE, (0,)))
+    validator = NEaRInputValidatorStep(state_dim=state_feature.shape[0])
+    goal_normalizer = GoalNormalizerProcessorStep(
+        features={OBS_GOAL: state_feature}, norm_map=config.normalization_mapping, stats=goal_stats(stats)
+    )
+    pre = [steps.rename_observations, steps.add_batch_dim, validator, steps.to_device, steps.normalize, goal_normalizer]
+    post = [steps.unnormalize, steps.to_cpu]
+    return make_policy_processor_pipelines(pre, post)
