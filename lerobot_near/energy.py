@@ -78,7 +78,8 @@ class TrajectoryEnergy(nn.Module):
         self.position = nn.Parameter(torch.randn(horizon, dim) * 0.02)
         self.token_type = nn.Embedding(3, dim)
         self.blocks = nn.ModuleList(Block(dim, n_heads, dim_feedforward, dropout) for _ in range(n_layers))
-        self.norm = nn.LayerNorm(dim)
+        # A scalar head turns the final norm's bias into a constant energy offset, invisible to grad_s E.
+        self.norm = nn.LayerNorm(dim, bias=head == "ae")
         if head == "ae":
             self.head = nn.Linear(dim, state_dim)
         else:

@@ -1,0 +1,60 @@
+"""The energy model, the mask and the refinement: second order on CPU, bit-exact constraints, descent."""
+
+from __future__ import annotations
+
+import torch
+
+from lerobot_near.energy import TOKEN_FREE, TOKEN_GOAL, TOKEN_PREFIX, TrajectoryEnergy, boundary_mask, refine
+from lerobot_near.planning import plan
+
+
+def test_boundary_mask_fixes_prefix_and_goal_dims_only():
+    goal_index = torch.tensor([3, 5])
+    goal_dims = torch.zeros(4, dtype=torch.bool)
+    goal_dims[[1, 2]] = True
+    free, types = boundary_mask(goal_index, horizon=6, state_dim=4, prefix_length=2, goal_dims=goal_dims)
+    assert not free[:, :2].any()
+    assert types[:, :2].eq(TOKEN_PREFIX).all()
+    assert types[0, 3] == TOKEN_GOAL and types[1, 5] == TOKEN_GOAL
+    assert free[0, 3].tolist() == [True, False, False, True]
+    assert types[0, 5] == TOKEN_FREE and free[0, 5].all()  # tokens after the goal stay free
+    all_fixed, _ = boundary_mask(goal_index, horizon=6, state_dim=4, prefix_length=1)
+    assert not all_fixed[0, 3].any() and all_fixed[0, 2].all()
+
+
+def test_second_order_gradient_runs_on_cpu_and_reaches_every_parameter():
+    torch.manual_seed(0)
+    for head in ("ae", "scalar"):
+        energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32, head=head)
+        if head == "scalar":
+            torch.nn.init.normal_(energy.head.weight)  # zero-init head would give a zero gradient
+        target = torch.randn(3, 6, 5)
+        free, types = boundary_mask(torch.tensor([3, 4, 5]), 6, 5, 1)
+        eta = torch.tensor(0.5, requires_grad=True)
+        steps = refine(energy, torch.randn(3, 6, 5), target, free, types, eta, n_steps=2, create_graph=True)
+        loss = sum((s.states - target).abs()[free].mean() for s in steps)
+        loss.backward()
+        assert eta.grad is not None and eta.grad.abs() > 0
+        missing = [n for n, p in energy.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
+        assert not missing, f"{head}: no gradient for {missing}"
+
+
+def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
+    torch.manual_seed(1)
+    energy = TrajectoryEnergy(state_dim=7, horizon=8, dim=16, n_layers=1, n_heads=2, dim_feedforward=32)
+    target = torch.randn(4, 8, 7)
+    free, types = boundary_mask(torch.tensor([2, 4, 6, 7]), 8, 7, 2)
+    start = torch.where(free, torch.randn_like(target), target)
+    for step in refine(energy, start, target, free, types, torch.tensor(3.0), n_steps=4, create_graph=False):
+        assert torch.equal(step.states[~free], target[~free])
+        assert not torch.equal(step.states[free], start[free])  # and the free ones did move
+    prefix, goal = torch.randn(2, 2, 7), torch.randn(2, 7)
+    result = plan(energy, prefix, goal, [3, 5, 7], horizon=8, step_size=torch.tensor(2.0), n_steps=3,
+                  samples_per_candidate=2)
+    assert torch.equal(result.trajectory[:, :2], prefix)
+    rows = torch.arange(2)
+    assert torch.equal(result.trajectory[rows, result.chosen_goal_index], goal)
+    assert result.energies.shape == (2, 3, 2)
+    # Eq. 12: the chosen candidate is the one with the lowest final energy.
+    best = result.energies.flatten(1).argmin(1) // 2
+    assert torch.equal(result.chosen_goal_index, result.goal_indices[best])

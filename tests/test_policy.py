@@ -1,0 +1,167 @@
+"""NEaRPolicy: training signal, trained-model refinement, checkpoints, inference errors, plugin discovery."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from conftest import make_tiny_policy, tiny_config, train
+
+from lerobot_near.energy import boundary_mask
+from lerobot_near.modeling_near import NEaRPolicy
+from lerobot_near.processor_near import state_normalizer
+from lerobot_near.state_memory import StateMemory
+
+
+@pytest.fixture(scope="module")
+def trained(tiny_dataset):
+    ds, _ = tiny_dataset
+    policy, pre, post = make_tiny_policy(ds)
+    losses = train(policy, pre, ds, steps=150)
+    return policy, pre, post, losses
+
+
+def test_plugin_is_discovered_in_a_fresh_process():
+    code = (
+        "import sys\n"
+        "from lerobot.utils.import_utils import register_third_party_plugins\n"
+        "from lerobot.configs import PreTrainedConfig\n"
+        "assert 'lerobot_near' not in sys.modules\n"
+        "register_third_party_plugins()\n"
+        "assert 'near' in PreTrainedConfig.get_known_choices(), PreTrainedConfig.get_known_choices()\n"
+        "from lerobot.policies.factory import get_policy_class\n"
+        "print(get_policy_class('near').__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("NEaRPolicy")
+
+
+def test_memory_matches_the_dataset_frames(tiny_dataset):
+    ds, episodes = tiny_dataset
+    memory = StateMemory.from_dataset_meta(ds.meta)
+    assert torch.equal(memory.states, torch.as_tensor(np.concatenate(episodes)))
+    item = ds[130]  # episode 1, frame 10
+    assert torch.equal(memory.states[130], item["observation.state"])
+    # windows never leave the frame's episode
+    window = memory.gather(torch.tensor([119, 120]), torch.tensor([-2, 0, 5]))
+    assert torch.equal(window[0, 2], memory.states[119]) and torch.equal(window[1, 0], memory.states[120])
+
+
+def test_training_loss_falls(trained):
+    *_, losses = trained
+    first, last = np.mean(losses[:10]), np.mean(losses[-10:])
+    assert last < 0.6 * first, (first, last)
+
+
+def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained, held_out_episodes, tiny_dataset):
+    policy, *_ = trained
+    ds, _ = tiny_dataset
+    cfg = policy.config
+    normalize = state_normalizer(ds.meta.stats, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
+    memory = StateMemory.from_episodes(held_out_episodes)
+    torch.manual_seed(0)
+    index = torch.randint(0, len(memory), (256,))
+    index = index[memory.steps_to_episode_end(index) >= cfg.drop_n_last_frames]
+    target = normalize(memory.gather(index, policy.token_offsets))
+    goal_index = torch.randint(cfg.prefix_length + 1, cfg.horizon, (len(index),))
+    free, types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length)
+    noisy = torch.where(free, 0.7 * target + 0.7 * torch.randn_like(target), target)
+    with torch.no_grad():
+        before = policy.energy(noisy, free, types)
+    from lerobot_near.energy import refine
+
+    after_states = refine(policy.energy, noisy, target, free, types, policy.step_size, 1, create_graph=False)[0].states
+    with torch.no_grad():
+        after = policy.energy(after_states, free, types)
+        err_before = (noisy - target)[free].abs().mean()
+        err_after = (after_states - target)[free].abs().mean()
+    assert (after < before).float().mean() > 0.9
+    assert err_after < err_before  # and the step moves toward the held-out data
+
+
+def _obs(seed=0, batch=2, dim=28):
+    g = torch.Generator().manual_seed(seed)
+    return {"observation.state": torch.randn(batch, dim, generator=g), "observation.goal": torch.randn(batch, dim, generator=g)}
+
+
+def _rollout_actions(policy, pre, post, n=5, seed=7):
+    policy.reset()
+    torch.manual_seed(seed)
+    with torch.inference_mode():  # as lerobot-eval calls it
+        return torch.stack([post(policy.select_action(pre(_obs(i)))) for i in range(n)])
+
+
+def test_save_load_round_trip_gives_identical_actions(trained, tmp_path):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy, pre, post, _ = trained
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    assert {"config.json", "model.safetensors"} <= {p.name for p in tmp_path.iterdir()}
+    loaded = NEaRPolicy.from_pretrained(tmp_path)
+    cfg = loaded.config
+    cfg.pretrained_path = tmp_path
+    pre2, post2 = make_pre_post_processors(cfg, pretrained_path=str(tmp_path))
+    expected = _rollout_actions(policy, pre, post)
+    actual = _rollout_actions(loaded, pre2, post2)
+    assert torch.equal(expected, actual)
+    assert not torch.equal(expected[0], expected[1])  # actions do depend on the inputs
+    # plans were made every K steps and logged for the figures
+    assert [e["step"] for e in loaded.plan_log] == [0, 2, 4]
+    assert loaded.plan_log[0]["energies"].shape == (2, len(cfg.planning_goal_indices), 1)
+
+
+def test_select_action_without_goal_names_the_fix(trained):
+    policy, pre, *_ = trained
+    policy.reset()
+    obs = _obs()
+    del obs["observation.goal"]
+    with pytest.raises(ValueError, match="observation.goal.*--env.type=ogbench"):
+        policy.select_action(pre(obs))
+
+
+def test_state_size_mismatch_is_a_clear_error(trained):
+    policy, pre, *_ = trained
+    with pytest.raises(ValueError, match="30 dims.*trained on 28-dim"):
+        pre(_obs(dim=30))
+    policy.reset()
+    with pytest.raises(ValueError, match=r"shape \(B, 28\)"):
+        policy.select_action(_obs(dim=30))
+
+
+def test_nan_inputs_are_rejected(trained):
+    policy, pre, *_ = trained
+    obs = _obs()
+    obs["observation.goal"][0, 3] = float("nan")
+    with pytest.raises(ValueError, match="NaN or inf"):
+        pre(obs)
+    policy.reset()
+    with pytest.raises(ValueError, match="NaN or inf"):
+        policy.select_action(obs)
+
+
+def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
+    ds, _ = tiny_dataset
+    cfg = tiny_config()
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    features = dataset_to_policy_features(ds.meta.features)
+    cfg.input_features = {"observation.state": features["observation.state"]}
+    cfg.output_features = {"action": features["action"]}
+    policy = NEaRPolicy(cfg)
+    with pytest.raises(RuntimeError, match="dataset_meta=ds.meta"):
+        policy.forward({"observation.state": torch.zeros(2, 28), "action": torch.zeros(2, 5), "index": torch.zeros(2)})
+
+
+def test_config_rejects_bad_knobs():
+    with pytest.raises(ValueError, match="horizon >= prefix_length"):
+        tiny_config(horizon=2)
+    with pytest.raises(ValueError, match="candidate_goal_indices"):
+        tiny_config(candidate_goal_indices=[0, 3])
+    with pytest.raises(ValueError, match="energy_head"):
+        tiny_config(energy_head="mlp")
