@@ -90,7 +90,8 @@ class NEaRConfig(PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # Floor on per-dim std so near-constant dims (a wrist joint, the cube quaternion) do not explode.
+    # Added to each state std, (s - mean) / (std + floor), so near-constant dims (a wrist joint, the cube
+    # quaternion) do not explode; it is the normalizers' eps, so it survives fine-tuning.
     state_std_floor: float = 1e-2
 
     # --- Optimizer / scheduler presets (used unless --use_policy_training_preset=false) ---------------

@@ -26,31 +26,20 @@ from lerobot.utils.constants import OBS_STATE
 from .configuration_near import OBS_GOAL, NEaRConfig
 
 
-def floor_state_std(stats: dict[str, dict[str, Any]] | None, floor: float) -> dict[str, dict[str, Any]] | None:
-    """Copy of ``stats`` with the state std floored, so near-constant dims stay well scaled."""
-    if not stats or OBS_STATE not in stats or "std" not in stats[OBS_STATE]:
-        return stats
-    out = dict(stats)
-    state = dict(stats[OBS_STATE])
-    std = state["std"]
-    state["std"] = torch.clamp(std, min=floor) if torch.is_tensor(std) else np.maximum(np.asarray(std), floor)
-    out[OBS_STATE] = state
-    return out
-
-
 def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
     """The state normalization as a function of a tensor, identical to what the preprocessor applies.
 
     The policy needs it for the states it gathers from its in-memory copy of the dataset (state_memory).
+    ``floor`` is the normalizer's eps: (x - mean) / (std + floor).
     """
     s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[OBS_STATE].items()}
-    eps = 1e-8  # NormalizerProcessorStep's default
     if mode is NormalizationMode.MEAN_STD:
-        mean, std = s["mean"], torch.clamp(s["std"], min=floor)
-        return lambda x: (x - mean.to(x.device)) / (std.to(x.device) + eps)
+        mean, denom = s["mean"], s["std"] + floor
+        return lambda x: (x - mean.to(x.device)) / denom.to(x.device)
     if mode is NormalizationMode.MIN_MAX:
-        lo, hi = s["min"], s["max"]
-        return lambda x: 2 * (x - lo.to(x.device)) / (hi - lo + eps).to(x.device) - 1
+        lo, span = s["min"], s["max"] - s["min"]
+        span = torch.where(span == 0, torch.full_like(span, floor), span)
+        return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
     if mode is NormalizationMode.IDENTITY:
         return lambda x: x
     raise ValueError(f"NEaR supports STATE normalization MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
@@ -100,13 +89,20 @@ def goal_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, A
 
 
 def make_near_pre_post_processors(config: NEaRConfig, dataset_stats: dict[str, dict[str, Any]] | None = None):
-    """LeRobot's default pipeline plus NEaR's input checks and goal normalization."""
-    stats = floor_state_std(dataset_stats, config.state_std_floor)
-    steps = make_default_policy_processor_steps(config, stats)
+    """LeRobot's default pipeline plus NEaR's input checks and goal normalization.
+
+    The std floor is the normalizers' eps (their saved config), so it survives fine-tuning, which swaps in
+    the new dataset's raw statistics.
+    """
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    steps.normalize.eps = config.state_std_floor
     state_feature = config.input_features.get(OBS_STATE, PolicyFeature(FeatureType.STATE, (0,)))
     validator = NEaRInputValidatorStep(state_dim=state_feature.shape[0])
     goal_normalizer = GoalNormalizerProcessorStep(
-        features={OBS_GOAL: state_feature}, norm_map=config.normalization_mapping, stats=goal_stats(stats)
+        features={OBS_GOAL: state_feature},
+        norm_map=config.normalization_mapping,
+        stats=goal_stats(dataset_stats),
+        eps=config.state_std_floor,
     )
     pre = [steps.rename_observations, steps.add_batch_dim, validator, steps.to_device, steps.normalize, goal_normalizer]
     post = [steps.unnormalize, steps.to_cpu]

@@ -165,3 +165,35 @@ def test_config_rejects_bad_knobs():
         tiny_config(candidate_goal_indices=[0, 3])
     with pytest.raises(ValueError, match="energy_head"):
         tiny_config(energy_head="mlp")
+
+
+def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tuning(trained, tiny_dataset, tmp_path):
+    """What the policy gathers from memory must be normalized exactly as the preprocessor normalizes
+    batch states, also after a reload with the overrides lerobot-train applies when fine-tuning."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy, pre, post, _ = trained
+    ds, _ = tiny_dataset
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    cfg = policy.config
+    overrides = {
+        "device_processor": {"device": "cpu"},
+        "normalizer_processor": {
+            "features": {**cfg.input_features, **cfg.output_features},
+            "norm_map": cfg.normalization_mapping,
+            "stats": ds.meta.stats,
+        },
+    }
+    post_overrides = {"unnormalizer_processor": {"features": cfg.output_features, "norm_map": cfg.normalization_mapping, "stats": ds.meta.stats}}
+    pre2, _ = make_pre_post_processors(
+        cfg, pretrained_path=str(tmp_path), preprocessor_overrides=overrides, postprocessor_overrides=post_overrides
+    )
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=32, shuffle=True)))
+    for p in (pre, pre2):
+        out = p(batch)
+        torch.testing.assert_close(out["observation.state"], policy.memory.states[batch["index"]], rtol=0, atol=1e-5)
+        state = batch["observation.state"]
+        both = p({"observation.state": state.clone(), "observation.goal": state.clone()})
+        assert torch.equal(both["observation.goal"], both["observation.state"])
+        assert not torch.allclose(both["observation.goal"], state)  # the goal was normalized at all
