@@ -82,6 +82,13 @@ class NEaRConfig(PreTrainedConfig):
     # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option.
     goal_dims: list[int] | None = None
 
+    # --- Weight averaging --------------------------------------------------------------------------------
+    # Plan and act with an exponential moving average of the weights (updated after every optimizer step);
+    # short CPU-budget runs end mid-descent, and the average is the steadier model.
+    use_ema: bool = True
+    # EMA decay, warmed up as min(decay, (1 + n) / (10 + n)) so brief runs are not dominated by the init.
+    ema_decay: float = 0.999
+
     # --- Normalization ----------------------------------------------------------------------------------
     # z-scored states match the variance-preserving corruption sqrt(a) s + sqrt(1 - a) eps.
     normalization_mapping: dict[str, NormalizationMode] = field(

@@ -8,6 +8,7 @@ dynamics on the current state at every step (Eq. 13), so control stays closed-lo
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 
@@ -56,6 +57,11 @@ class NEaRPolicy(PreTrainedPolicy):
             goal_dims[list(config.goal_dims)] = True
         self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
         self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
+        if config.use_ema:
+            self.ema = nn.ModuleDict(
+                {"energy": copy.deepcopy(self.energy), "inverse_dynamics": copy.deepcopy(self.inverse_dynamics)}
+            ).requires_grad_(False)
+            self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         # Training data: a plain attribute, not a buffer, so checkpoints stay small and DDP never
         # broadcasts it. Only built when LeRobot hands over the dataset (lerobot-train).
         self.memory: StateMemory | None = None
@@ -79,12 +85,29 @@ class NEaRPolicy(PreTrainedPolicy):
         return self.log_step_size.exp().clamp(min=self.config.min_refine_step_size)
 
     def get_optim_params(self) -> list[dict]:
-        # eta is a scale, not a weight: no weight decay on it.
-        others = [p for n, p in self.named_parameters() if n != "log_step_size"]
+        # eta is a scale, not a weight: no weight decay on it. The EMA copies are not optimised.
+        others = [p for n, p in self.named_parameters() if n != "log_step_size" and p.requires_grad]
         groups = [{"params": others}]
         if self.config.learnable_step_size:
             groups.append({"params": [self.log_step_size], "weight_decay": 0.0})
         return groups
+
+    @torch.no_grad()
+    def update(self):
+        """After every optimizer step (lerobot-train calls it): move the EMA weights toward the live ones."""
+        if not self.config.use_ema:
+            return
+        n = self.ema_updates.item()
+        decay = min(self.config.ema_decay, (1 + n) / (10 + n))
+        for live, name in ((self.energy, "energy"), (self.inverse_dynamics, "inverse_dynamics")):
+            torch._foreach_lerp_(list(self.ema[name].parameters()), list(live.parameters()), 1 - decay)
+        self.ema_updates += 1
+
+    def _acting_modules(self) -> tuple[TrajectoryEnergy, InverseDynamics]:
+        """The EMA weights when there are any, else the live ones."""
+        if self.config.use_ema and self.ema_updates.item() > 0:
+            return self.ema["energy"], self.ema["inverse_dynamics"]
+        return self.energy, self.inverse_dynamics
 
     # ------------------------------------------------------------------------------------------------
     # Training (Eq. 1-8)
@@ -197,7 +220,7 @@ class NEaRPolicy(PreTrainedPolicy):
         # refinement needs: leave it and work on ordinary copies of the inputs.
         with torch.inference_mode(False):
             return plan(
-                self.energy,
+                self._acting_modules()[0],
                 self._prefix().clone(),
                 goal.clone(),
                 cfg.planning_goal_indices,
@@ -214,7 +237,8 @@ class NEaRPolicy(PreTrainedPolicy):
         token = min(cfg.prefix_length + steps_since_plan // cfg.state_stride, cfg.horizon - 1)
         gap = cfg.state_stride - steps_since_plan % cfg.state_stride
         fraction = torch.full((state.shape[0],), gap / cfg.state_stride, device=state.device)
-        return self.inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
+        inverse_dynamics = self._acting_modules()[1]
+        return inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -104,6 +104,7 @@ def train(policy, pre, dataset, steps: int, batch_size: int = 64, lr: float = 1e
         opt.zero_grad()
         loss.backward()
         opt.step()
+        policy.update()  # as lerobot-train does after every optimizer step (EMA)
         losses.append(loss.item())
     policy.eval()
     return losses

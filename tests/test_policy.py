@@ -197,3 +197,20 @@ def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tu
         both = p({"observation.state": state.clone(), "observation.goal": state.clone()})
         assert torch.equal(both["observation.goal"], both["observation.state"])
         assert not torch.allclose(both["observation.goal"], state)  # the goal was normalized at all
+
+
+def test_ema_update_moves_toward_live_weights_and_is_used_for_acting(tiny_dataset):
+    ds, _ = tiny_dataset
+    policy, *_ = make_tiny_policy(ds)
+    ema_before = [p.clone() for p in policy.ema["energy"].parameters()]
+    with torch.no_grad():
+        for p in policy.energy.parameters():
+            p.add_(1.0)
+    assert policy._acting_modules()[0] is policy.energy  # no update yet: act with the live weights
+    policy.update()
+    for before, live, ema in zip(ema_before, policy.energy.parameters(), policy.ema["energy"].parameters(), strict=True):
+        torch.testing.assert_close(ema, 0.1 * before + 0.9 * live)  # first decay: min(0.999, 1/10)
+    assert policy._acting_modules()[0] is policy.ema["energy"]
+    assert all(not p.requires_grad for p in policy.ema.parameters())
+    optimised = {id(p) for g in policy.get_optim_params() for p in g["params"]}
+    assert not optimised & {id(p) for p in policy.ema.parameters()}
