@@ -1,0 +1,196 @@
+"""One OGBench evaluation task as a LeRobot-shaped gym env.
+
+LeRobot's eval loop wants a dict observation (`agent_pos` -> `observation.state`, `goal` ->
+`observation.goal`), `info["is_success"]`, a TimeLimit and RGB `render()`. OGBench gives a flat state,
+the goal only in the reset info, `info["success"]`, and picks a *random* task whenever `reset()` gets no
+`task_id` -- which is what a vector env's autoreset does. So each env here is pinned to one task id and
+passes it on every reset, however the reset is triggered.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .names import OGBenchTask, resolve_task
+
+GYM_ID = "lerobot_near/OGBenchGoal-v0"
+
+
+@dataclass(frozen=True)
+class OGBenchSpec:
+    """What an OGBench env looks like, read from a built instance (dims differ per env, e.g. cube-double: 37)."""
+
+    obs_dim: int
+    goal_dim: int
+    action_dim: int
+    max_episode_steps: int
+    task_names: tuple[str, ...]  # index k-1 is OGBench's task_id k
+
+    @property
+    def task_ids(self) -> list[int]:
+        return list(range(1, len(self.task_names) + 1))
+
+
+def make_ogbench(task: OGBenchTask) -> gym.Env:
+    """The OGBench env, built the way OGBench says to (`make_env_and_datasets(..., env_only=True)`)."""
+    import ogbench
+
+    return ogbench.make_env_and_datasets(task.make_name, env_only=True)
+
+
+def describe(task: str) -> OGBenchSpec:
+    """Probe one instance (about a second, cached per process) so shapes follow the chosen env."""
+    return _describe(resolve_task(task))
+
+
+@functools.cache
+def _describe(resolved: OGBenchTask) -> OGBenchSpec:
+    env = make_ogbench(resolved)
+    try:
+        ob, info = env.reset(options={"task_id": 1})
+        return OGBenchSpec(
+            obs_dim=int(np.shape(ob)[0]),
+            goal_dim=int(np.shape(info["goal"])[0]),
+            action_dim=int(env.action_space.shape[0]),
+            max_episode_steps=int(env.spec.max_episode_steps),
+            task_names=tuple(t["task_name"] for t in env.unwrapped.task_infos),
+        )
+    finally:
+        env.close()
+
+
+def observation_space(obs_dim: int, goal_dim: int) -> spaces.Dict:
+    box = functools.partial(spaces.Box, low=-np.inf, high=np.inf, dtype=np.float32)
+    return spaces.Dict({"agent_pos": box(shape=(obs_dim,)), "goal": box(shape=(goal_dim,))})
+
+
+class OGBenchGoalEnv(gym.Env):
+    """OGBench env pinned to one `task_id`; observation `{"agent_pos", "goal"}`, success as `is_success`.
+
+    The OGBench env is built on first reset, so a vector env of many of these is cheap to create and
+    LeRobot's async workers each build their own. `render()` shows the goal image beside the live frame
+    when `render_goal` (OGBench renders it once per reset). Shadows are off by default: with software
+    EGL they make each frame about four times slower and the target is still shown.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        task: str = "cube-single-v0",
+        task_id: int = 1,
+        render_goal: bool = True,
+        render_shadows: bool = False,
+        render_fps: int = 20,
+        ogbench_spec: OGBenchSpec | None = None,
+        render_mode: str | None = "rgb_array",
+    ):
+        super().__init__()
+        self._task = resolve_task(task)
+        self._spec = ogbench_spec or describe(task)
+        if task_id not in self._spec.task_ids:
+            raise ValueError(f"task_id {task_id} is not one of {self._task.env_id}'s tasks {self._spec.task_ids}.")
+        self.task_id = task_id
+        # LeRobot reads these through env.call(...) and hands them to the policy as `task`.
+        self.task = self.task_description = self._spec.task_names[task_id - 1]
+        self.render_goal = render_goal
+        self.render_shadows = render_shadows
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": render_fps}
+        self.observation_space = observation_space(self._spec.obs_dim, self._spec.goal_dim)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self._spec.action_dim,), dtype=np.float32)
+        self._env: gym.Env | None = None  # OGBench's unwrapped env; the outer TimeLimit is ours
+        self._goal: np.ndarray | None = None
+        self._goal_frame: np.ndarray | None = None
+
+    @property
+    def ogbench_env(self):
+        """The unwrapped OGBench env (built on demand), e.g. for tests or oracles."""
+        if self._env is None:
+            self._env = make_ogbench(self._task).unwrapped
+            self._env.reset(options={"task_id": self.task_id})  # compiles the model, so the renderer can exist
+        return self._env
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Reset into this env's task; other `options` (e.g. LeRobot's rollout marker) are ignored."""
+        super().reset(seed=seed)
+        env = self.ogbench_env
+        ogb_options = {"task_id": self.task_id}
+        if self.render_goal:
+            self._configure_renderer()
+            ogb_options["render_goal"] = True
+        ob, info = env.reset(seed=seed, options=ogb_options)
+        self._goal = np.asarray(info["goal"], dtype=np.float32)
+        self._goal_frame = info.pop("goal_rendered", None)
+        info.update(success=False, is_success=False, task_id=self.task_id)
+        return self._observation(ob), info
+
+    def step(self, action):
+        """One 50 ms control step; actions are clipped to [-1, 1] as OGBench's evaluation loop does."""
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        ob, reward, terminated, truncated, info = self.ogbench_env.step(action)
+        info["is_success"] = bool(info["success"])
+        info["task_id"] = self.task_id
+        return self._observation(ob), float(reward), bool(terminated), bool(truncated), info
+
+    def render(self) -> np.ndarray:
+        """uint8 HxWx3 front view; with `render_goal`, the episode's goal image to its right (Hx2Wx3)."""
+        self._configure_renderer()
+        frame = self.ogbench_env.render()
+        if self._goal_frame is not None:
+            frame = np.concatenate([frame, self._goal_frame], axis=1)
+        return frame
+
+    def close(self):
+        """Free the MuJoCo renderer (a GL context) with the env; OGBench's own close keeps it."""
+        if self._env is not None:
+            if getattr(self._env, "_renderer", None) is not None:
+                self._env._renderer.close()
+                self._env._renderer = None
+            self._env.close()
+            self._env = None
+
+    def _observation(self, ob) -> dict[str, np.ndarray]:
+        return {"agent_pos": np.asarray(ob, dtype=np.float32), "goal": self._goal.copy()}
+
+    def _configure_renderer(self):
+        # OGBench keeps one mujoco.Renderer per env (private attributes of its CustomMuJoCoEnv).
+        import mujoco
+
+        env = self.ogbench_env
+        if env._renderer is None:
+            env._initialize_renderer()
+        env._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.render_shadows
+
+
+def make_ogbench_env(
+    task: str = "cube-single-v0",
+    task_id: int = 1,
+    episode_length: int | None = None,
+    disable_env_checker: bool = True,
+    **kwargs,
+) -> gym.Env:
+    """`gym.make` of one task with the TimeLimit LeRobot needs (OGBench's episode length unless overridden).
+
+    Module-level so the factories LeRobot pickles into async workers import this module, and with it the
+    gym registration below.
+    """
+    spec = kwargs.pop("ogbench_spec", None) or describe(task)
+    return gym.make(
+        GYM_ID,
+        max_episode_steps=episode_length or spec.max_episode_steps,
+        disable_env_checker=disable_env_checker,
+        task=task,
+        task_id=task_id,
+        ogbench_spec=spec,
+        **kwargs,
+    )
+
+
+if GYM_ID not in gym.registry:
+    gym.register(id=GYM_ID, entry_point=OGBenchGoalEnv)
