@@ -1,0 +1,116 @@
+"""The knobs and the LeRobot contract shared by the goal-conditioned baselines (GCBC, GCIQL).
+
+Not registered itself: ``GCBCConfig`` and ``GCIQLConfig`` subclass it and register as ``gcbc`` / ``gciql``.
+Defaults are OGBench's (``impls/agents/gcbc.py`` / ``gciql.py`` ``get_config``); each baseline's module
+docstring lists where this package deliberately differs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+from lerobot_near.baselines.goal_relabeling import GoalMix
+
+
+@dataclass
+class GoalConditionedBaselineConfig(PreTrainedConfig):
+    # --- Actor pi(a | s, g) (OGBench GCActor) -------------------------------------------------------------
+    # Hidden layers of the actor MLP (GELU, no LayerNorm); OGBench uses 3 x 512 for every state-based task.
+    actor_hidden_dims: tuple[int, ...] = (512, 512, 512)
+    # std = 1 fixed (OGBench default): the BC log-likelihood is then an MSE up to a constant.
+    const_std: bool = True
+
+    # --- Actor goals (OGBench GCDataset) ------------------------------------------------------------------
+    # Current / future / random goal probabilities; OGBench trains actors on future goals only.
+    actor_p_curgoal: float = 0.0
+    actor_p_trajgoal: float = 1.0
+    actor_p_randomgoal: float = 0.0
+    # Future actor goals uniform over the rest of the episode (OGBench); True draws them geometrically.
+    actor_geom_sample: bool = False
+    # Discount: the RL discount for GCIQL, and the geometric goal-offset parameter for both.
+    discount: float = 0.99
+
+    # --- Normalization --------------------------------------------------------------------------------------
+    # OGBench feeds raw states (IDENTITY); actions already span [-1, 1], so MIN_MAX on the data's min/max is
+    # (near) the identity and keeps the [-1, 1] clip meaningful on any dataset.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.MIN_MAX,
+        }
+    )
+    # Normalizer eps, (s - mean) / (std + floor) as NEaR's; matters only with MEAN_STD (near-constant dims).
+    state_std_floor: float = 1e-2
+
+    # --- Optimizer (OGBench: optax.adam(3e-4), no weight decay, no clipping, no schedule) -------------------
+    optimizer_lr: float = 3e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    # 0 disables clipping (LeRobot then only logs the grad norm).
+    optimizer_grad_clip_norm: float = 0.0
+
+    # Runs without a hub repo id must work: upload is opt-in.
+    push_to_hub: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.actor_goal_mix  # noqa: B018  (validates the probabilities)
+        if not 0.0 <= self.discount < 1.0:
+            raise ValueError(f"discount must be in [0, 1), got {self.discount}.")
+        if not self.actor_hidden_dims:
+            raise ValueError("actor_hidden_dims must name at least one hidden layer.")
+
+    # --- Derived -------------------------------------------------------------------------------------------
+    @property
+    def actor_goal_mix(self) -> GoalMix:
+        return GoalMix(self.actor_p_curgoal, self.actor_p_trajgoal, self.actor_p_randomgoal, self.actor_geom_sample)
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        # OGBench never samples an episode's last row (it is only a next observation; `valids` = 0 there).
+        return 1
+
+    @property
+    def state_dim(self) -> int:
+        return self.robot_state_feature.shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.action_feature.shape[0]
+
+    # --- LeRobot contract ------------------------------------------------------------------------------------
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            weight_decay=0.0,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        if self.robot_state_feature is None:
+            raise ValueError(
+                f"{self.type} conditions on states and needs a '{OBS_STATE}' input feature; the dataset or env "
+                f"provides {sorted(self.input_features)}."
+            )
+        if self.action_feature is None:
+            raise ValueError(f"{self.type} needs an '{ACTION}' output feature.")
+
+    @property
+    def observation_delta_indices(self) -> None:
+        # Goals and next states come from an in-memory copy of the dataset (state_memory.py), not from windows.
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,43 @@
+"""GCBCPolicy: maximum likelihood of the dataset action under pi(a | s, g), g a relabelled future state.
+
+See ``configuration_gcbc`` for the reference (OGBench ``impls/agents/gcbc.py``) and the differences.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from lerobot.policies import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor
+
+from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
+from lerobot_near.baselines.networks import GaussianActor, gaussian_log_prob
+from lerobot_near.baselines.policy_common import GoalConditionedActorMixin
+
+
+class GCBCPolicy(GoalConditionedActorMixin, PreTrainedPolicy):
+    config_class = GCBCConfig
+    name = "gcbc"
+
+    def __init__(self, config: GCBCConfig, dataset_meta: Any = None, dataset_stats: dict | None = None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        sd = config.state_dim
+        self.actor = GaussianActor(sd, sd, config.action_dim, config.actor_hidden_dims, const_std=config.const_std)
+        self._init_training_goals(dataset_meta, dataset_stats)
+
+    def get_optim_params(self):
+        return self.parameters()
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
+        state, action = batch[OBS_STATE], batch[ACTION]
+        goals = self._goals_on(state.device)
+        index = self._batch_index(batch)
+        goal = goals.goal_states(goals.relabeler.sample(index, self.config.actor_goal_mix))
+        mean, std = self.actor(state, goal)
+        log_prob = gaussian_log_prob(mean, std, action)
+        per_sample = -log_prob
+        loss = per_sample.mean() if reduction == "mean" else per_sample
+        return loss, self._actor_logs(mean, std, action, log_prob)

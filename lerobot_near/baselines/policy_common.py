@@ -1,0 +1,74 @@
+"""What GCBCPolicy and GCIQLPolicy share: the training-goal plumbing and acting with the Gaussian actor.
+
+A mixin rather than a base policy: LeRobot requires every ``PreTrainedPolicy`` subclass to name its own
+``config_class`` and ``name``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.utils.constants import OBS_STATE
+from torch import Tensor
+
+from lerobot_near.baselines.goal_relabeling import TrainingGoals
+from lerobot_near.configuration_near import OBS_GOAL
+
+
+class GoalConditionedActorMixin:
+    """Needs ``self.config`` (a GoalConditionedBaselineConfig) and ``self.actor`` (a GaussianActor)."""
+
+    def _init_training_goals(self, dataset_meta: Any, dataset_stats: dict | None) -> None:
+        # Training only (LeRobot passes dataset_meta to make_policy in lerobot-train, not in lerobot-eval).
+        # A plain attribute, not a buffer: the states stay out of the checkpoint and out of DDP broadcasts.
+        self._training_goals: TrainingGoals | None = None
+        if dataset_meta is not None:
+            self._training_goals = TrainingGoals.from_dataset(
+                dataset_meta,
+                dataset_stats,
+                self.config.normalization_mapping["STATE"],
+                self.config.state_std_floor,
+                self.config.discount,
+            )
+
+    def _goals_on(self, device: torch.device) -> TrainingGoals:
+        if self._training_goals is None:
+            raise RuntimeError(
+                f"{self.name}.forward relabels goals from the training dataset, but this policy was built "
+                "without one: create it with lerobot.policies.factory.make_policy(cfg, ds_meta=dataset.meta)."
+            )
+        self._training_goals = self._training_goals.to(device)
+        return self._training_goals
+
+    @staticmethod
+    def _batch_index(batch: dict[str, Tensor]) -> Tensor:
+        if "index" not in batch:
+            raise ValueError("Training batches need LeRobot's absolute frame 'index' to relabel goals.")
+        return batch["index"].reshape(-1).long()
+
+    def reset(self) -> None:
+        """Nothing to reset: the actor is Markovian and acts at every step."""
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        return self.select_action(batch)[:, None]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Mean action of pi(. | s, g) (OGBench's eval temperature 0), clipped to [-1, 1]: (B, A)."""
+        if OBS_GOAL not in batch:
+            raise ValueError(
+                f"{self.name} is goal-conditioned and needs '{OBS_GOAL}' next to '{OBS_STATE}' in its input "
+                f"(got {sorted(batch)}); evaluate it on a goal-conditioned env such as --env.type=ogbench."
+            )
+        mean, _ = self.actor(batch[OBS_STATE], batch[OBS_GOAL])
+        return mean.clamp(-1.0, 1.0)
+
+    @staticmethod
+    def _actor_logs(mean: Tensor, std: Tensor, action: Tensor, log_prob: Tensor) -> dict[str, float]:
+        return {
+            "bc_log_prob": log_prob.mean().item(),
+            "mse": (mean - action).pow(2).mean().item(),
+            "std": std.mean().item(),
+        }
