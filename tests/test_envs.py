@@ -320,3 +320,14 @@ def test_lerobot_eval_writes_a_video(tmp_path):
         stream = container.streams.video[0]
         assert (stream.width, stream.height) == (400, 200)
         assert stream.frames > 10
+
+
+def test_video_off_renders_blank_frames_without_gl():
+    env = make_ogbench_env("cube-single-v0", task_id=1, render_goal=False, video=False)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.shape == (16, 16, 3) and not frame.any()
+    assert env.unwrapped.ogbench_env._renderer is None  # no GL context was ever made
+    env.close()
+    cfg = OGBenchEnvConfig(video=False)
+    assert cfg.gym_kwargs["video"] is False

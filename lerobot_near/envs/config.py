@@ -37,6 +37,9 @@ class OGBenchEnvConfig(EnvConfig):
     episode_length: int | None = None  # None = OGBench's (200 for cube-single)
     render_goal: bool = True  # videos show the goal image beside the live view (a render per reset; needs GL)
     render_shadows: bool = False  # ~4x slower frames with software EGL
+    # False: render() gives blank frames, so lerobot-eval (which always records 10 episodes per task) spends
+    # no time rendering; for benchmarks and machines without GL.
+    video: bool = True
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(
         default_factory=lambda: {ACTION: ACTION, "agent_pos": OBS_STATE, "goal": OBS_GOAL}
@@ -94,6 +97,7 @@ class OGBenchEnvConfig(EnvConfig):
             "episode_length": self.max_episode_steps,
             "render_goal": self.render_goal,
             "render_shadows": self.render_shadows,
+            "video": self.video,
             "render_fps": self.fps,
             "disable_env_checker": self.disable_env_checker,
         }

@@ -87,6 +87,7 @@ class OGBenchGoalEnv(gym.Env):
         render_goal: bool = True,
         render_shadows: bool = False,
         render_fps: int = 20,
+        video: bool = True,
         ogbench_spec: OGBenchSpec | None = None,
         render_mode: str | None = "rgb_array",
     ):
@@ -100,6 +101,7 @@ class OGBenchGoalEnv(gym.Env):
         self.task = self.task_description = self._spec.task_names[task_id - 1]
         self.render_goal = render_goal
         self.render_shadows = render_shadows
+        self.video = video
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": render_fps}
         self.observation_space = observation_space(self._spec.obs_dim, self._spec.goal_dim)
@@ -139,7 +141,13 @@ class OGBenchGoalEnv(gym.Env):
         return self._observation(ob), float(reward), bool(terminated), bool(truncated), info
 
     def render(self) -> np.ndarray:
-        """uint8 HxWx3 front view; with `render_goal`, the episode's goal image to its right (Hx2Wx3)."""
+        """uint8 HxWx3 front view; with `render_goal`, the episode's goal image to its right (Hx2Wx3).
+
+        With `video=False` a blank 16x16 frame: lerobot-eval renders 10 episodes per task whatever you ask,
+        and software rendering would then dominate a benchmark's evaluation time.
+        """
+        if not self.video:
+            return np.zeros((16, 16, 3), dtype=np.uint8)
         self._configure_renderer()
         frame = self.ogbench_env.render()
         if self._goal_frame is not None:
