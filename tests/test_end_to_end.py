@@ -1,0 +1,47 @@
+"""The real path a user takes: lerobot-train (with its periodic sim eval) then lerobot-eval on every OGBench task."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+import sys
+
+BIN = Path(sys.executable).parent
+TINY = ["--policy.horizon=6", "--policy.state_stride=2", "--policy.dim_model=32", "--policy.n_layers=1",
+        "--policy.n_heads=2", "--policy.dim_feedforward=64", "--policy.inverse_dynamics_hidden_dims=[32]"]  # fmt: skip
+
+
+def _cli(args: list[str]) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    out = subprocess.run(args, capture_output=True, text=True, timeout=900, env=env)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-5000:]
+    return out.stdout + out.stderr
+
+
+def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
+    ds, _ = tiny_dataset
+    train_dir = tmp_path / "train"
+    log = _cli([
+        str(BIN / "lerobot-train"), "--policy.type=near", "--policy.device=cpu", *TINY,
+        "--dataset.repo_id=local/near_tiny", f"--dataset.root={ds.root}", "--steps=4", "--batch_size=8",
+        "--num_workers=0", "--save_freq=4", "--log_freq=2", "--wandb.enable=false", f"--output_dir={train_dir}",
+        "--env.type=ogbench", "--env.task=cube-single-play-v0", "--env.task_ids=[2]", "--env.episode_length=10",
+        "--env.render_goal=false", "--env.video=false", "--env_eval_freq=4", "--eval.n_episodes=1", "--eval.batch_size=1",
+    ])  # fmt: skip
+    assert "near_loss:" in log and "energy_drop:" in log and "step_size:" in log  # NEaR's logs reach LeRobot's
+    assert "Eval policy at step 4" in log and "Suite cube-single aggregated" in log  # the periodic sim eval ran
+    ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["type"] == "near"
+
+    eval_dir = tmp_path / "eval"
+    _cli([
+        str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", "--policy.device=cpu", "--env.type=ogbench",
+        "--env.task=cube-single-v0", "--env.episode_length=12", "--env.render_goal=false", "--env.video=false",
+        "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={eval_dir}",
+    ])  # fmt: skip
+    info = json.loads((eval_dir / "eval_info.json").read_text())
+    assert sorted(t["task_id"] for t in info["per_task"]) == [1, 2, 3, 4, 5]
+    assert all(len(t["metrics"]["successes"]) == 1 for t in info["per_task"])
+    assert info["overall"]["n_episodes"] == 5
