@@ -62,7 +62,7 @@ class NEaRInputValidatorStep(ObservationProcessorStep):
             value = torch.as_tensor(value)
             if self.state_dim and value.shape[-1] != self.state_dim:
                 raise ValueError(
-                    f"'{key}' has {value.shape[-1]} dims but this NEaR checkpoint was trained on "
+                    f"'{key}' has {value.shape[-1]} dims but this checkpoint was trained on "
                     f"{self.state_dim}-dim states: use a checkpoint trained on this env/dataset, or retrain."
                 )
             if not torch.isfinite(value).all():
