@@ -31,7 +31,8 @@ def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
         "--env.render_goal=false", "--env.video=false", "--env_eval_freq=4", "--eval.n_episodes=1", "--eval.batch_size=1",
     ])  # fmt: skip
     assert "near_loss:" in log and "energy_drop:" in log and "step_size:" in log  # NEaR's logs reach LeRobot's
-    assert "Eval policy at step 4" in log and "Suite cube-single aggregated" in log  # the periodic sim eval ran
+    assert "Eval policy at step 4" in log  # the periodic sim eval ran, on the chosen task
+    assert "'task_group': 'cube-single', 'task_id': 2" in log
     ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((ckpt / "config.json").read_text())["type"] == "near"
 
