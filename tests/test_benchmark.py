@@ -1,0 +1,55 @@
+"""The benchmark's bookkeeping: LeRobot log parsing and the report table (the runs themselves are long)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+spec = importlib.util.spec_from_file_location("run_benchmark", ROOT / "benchmarks" / "run_benchmark.py")
+bench = importlib.util.module_from_spec(spec)
+sys.modules["run_benchmark"] = bench  # dataclasses look their module up
+spec.loader.exec_module(bench)
+
+LINE = (
+    "INFO 2026-12-13 10:32:19 ot_train.py:641 step:1K smpl:320 ep:2 epch:0.40 loss:1.182 grdn:2.667 lr:2.1e-04 "
+    "updt_s:0.587 data_s:0.006 smp/s:54 near_loss:0.732 action_loss:0.450 energy_drop:170.670 energy:208.243"
+)
+
+
+def test_parse_lerobot_train_log(tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text("noise\n" + LINE + "\nTraining: 10%\n")
+    (point,) = bench.parse_train_log(log)
+    assert point["step"] == 1000 and point["loss"] == 1.182
+    assert point["updt_s"] == 0.587 and point["data_s"] == 0.006
+    assert point["near_loss"] == 0.732 and point["energy_drop"] == 170.67
+
+
+def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float]):
+    run_dir = out / "runs" / f"{method}_{dataset}_seed{seed}"
+    run_dir.mkdir(parents=True)
+    final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
+    result = {
+        "method": method, "dataset": dataset, "seed": seed, "steps": 10, "batch_size": 4, "final": final,
+        "curve": [final], "train_log": [], "speed": {"s_per_step": 0.5, "data_loading_share": 0.02}, "diagnose": None,
+    }  # fmt: skip
+    (run_dir / "result.json").write_text(json.dumps(result))
+
+
+def test_report_aggregates_seeds_beside_the_references(tmp_path):
+    _fake_run(tmp_path, "near", "play", 0, [100, 80, 60, 40, 20])
+    _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0])
+    _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
+    bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
+    table = (tmp_path / "results.md").read_text()
+    near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo) | play"))
+    assert "| 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
+    assert "| gcbc (this repo) | noisy |" in table
+    assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
+    assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
+    summary = json.loads((tmp_path / "results.json").read_text())["summary"]
+    assert summary["near/play"]["n_seeds"] == 2 and abs(summary["near/play"]["overall_mean"] - 56) < 1e-9
+    assert (tmp_path / "learning_curve.png").exists()
