@@ -118,8 +118,12 @@ def prepare_dataset(name: str, budget: Budget, data_dir: Path, env: dict) -> tup
 LOG_LINE = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)")
 
 
-def parse_train_log(log: Path) -> list[dict]:
-    """LeRobot's periodic training log lines: time, step, loss, update and data-loading seconds, extras."""
+def parse_train_log(log: Path, log_freq: int | None = None) -> list[dict]:
+    """LeRobot's periodic training log lines: time, step, loss, update and data-loading seconds, extras.
+
+    LeRobot rounds the printed step (``step:1K`` from 1000 to 1999); with ``log_freq`` the i-th line is
+    taken as step i * log_freq instead.
+    """
     points = []
     for line in log.read_text().splitlines():
         m = LOG_LINE.search(line)
@@ -128,7 +132,8 @@ def parse_train_log(log: Path) -> list[dict]:
         stamp, step, loss, updt, data, rest = m.groups()
         point = {
             "time": datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S").timestamp(),
-            "step": _number(step), "loss": float(loss), "updt_s": float(updt), "data_s": float(data),
+            "step": (len(points) + 1) * log_freq if log_freq else _number(step),
+            "loss": float(loss), "updt_s": float(updt), "data_s": float(data),
         }  # fmt: skip
         for key, value in re.findall(r"(\w+):(-?[\d.e+-]+)", rest):
             if key in ("near_loss", "action_loss", "energy_drop", "step_size", "critic_loss", "actor_loss"):
@@ -175,6 +180,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         return json.loads(result_path.read_text())
     repo_id, root = data
     steps, train_dir = budget.steps[method], run_dir / "train"
+    log_freq = max(min(steps // 20, 200), 1)
     train_log = run_dir / "train.log"
     if steps not in checkpoints(train_dir):
         if train_dir.exists():
@@ -183,7 +189,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
             str(BIN / "lerobot-train"), f"--config_path={ROOT / 'configs' / f'{method}_cube_single_{dataset}.json'}",
             f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--policy.device={args.device}",
             f"--steps={steps}", f"--batch_size={budget.batch_size[method]}",
-            f"--save_freq={max(steps // budget.checkpoints, 1)}", f"--log_freq={max(min(steps // 20, 200), 1)}",
+            f"--save_freq={max(steps // budget.checkpoints, 1)}", f"--log_freq={log_freq}",
             f"--seed={1000 + seed}", f"--output_dir={train_dir}",
         ]  # fmt: skip
         if method not in BASELINE_SKIPS_EXTRA:
@@ -191,7 +197,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         start = time.time()
         run(cmd, train_log, env)
         (run_dir / "train_wall_s.txt").write_text(f"{time.time() - start:.1f}\n")
-    log_points = parse_train_log(train_log)
+    log_points = parse_train_log(train_log, log_freq)
     curve = []
     for step, ckpt in checkpoints(train_dir).items():
         episodes = budget.eval_episodes if step == steps else budget.curve_episodes

@@ -26,6 +26,8 @@ def test_parse_lerobot_train_log(tmp_path):
     assert point["step"] == 1000 and point["loss"] == 1.182
     assert point["updt_s"] == 0.587 and point["data_s"] == 0.006
     assert point["near_loss"] == 0.732 and point["energy_drop"] == 170.67
+    log.write_text(LINE + "\n" + LINE + "\n")
+    assert [p["step"] for p in bench.parse_train_log(log, log_freq=600)] == [600, 1200]  # "1K" is rounded
 
 
 def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float]):
