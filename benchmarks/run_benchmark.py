@@ -197,6 +197,9 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         start = time.time()
         run(cmd, train_log, env)
         (run_dir / "train_wall_s.txt").write_text(f"{time.time() - start:.1f}\n")
+        # the largest child so far: the training process, unless an earlier run of this invocation was larger
+        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        (run_dir / "train_peak_rss_mb.txt").write_text(f"{peak:.0f}\n")
     log_points = parse_train_log(train_log, log_freq)
     curve = []
     for step, ckpt in checkpoints(train_dir).items():
@@ -223,12 +226,12 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
             "samples_per_s": budget.batch_size[method] / float(np.median(updt + data_s)),
             "data_loading_share": float(np.sum(data_s) / np.sum(updt + data_s)),
         }
-    wall = run_dir / "train_wall_s.txt"
+    wall, rss = run_dir / "train_wall_s.txt", run_dir / "train_peak_rss_mb.txt"
     result = {
         "method": method, "dataset": dataset, "seed": seed, "steps": steps, "batch_size": budget.batch_size[method],
         "final": curve[-1] if curve else None, "curve": curve, "train_log": log_points, "speed": speed,
         "train_wall_s": float(wall.read_text()) if wall.exists() else None, "diagnose": diagnose,
-        "peak_child_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+        "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
     }  # fmt: skip
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result))
