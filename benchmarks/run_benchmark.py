@@ -227,8 +227,9 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
             "data_loading_share": float(np.sum(data_s) / np.sum(updt + data_s)),
         }
     wall, rss = run_dir / "train_wall_s.txt", run_dir / "train_peak_rss_mb.txt"
+    policy_cfg = json.loads((train_dir / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
     result = {
-        "method": method, "dataset": dataset, "seed": seed, "steps": steps, "batch_size": budget.batch_size[method],
+        "method": method, "dataset": dataset, "seed": seed, "goal_dims": policy_cfg.get("goal_dims"), "steps": steps, "batch_size": budget.batch_size[method],
         "final": curve[-1] if curve else None, "curve": curve, "train_log": log_points, "speed": speed,
         "train_wall_s": float(wall.read_text()) if wall.exists() else None, "diagnose": diagnose,
         "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
@@ -270,7 +271,9 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
         share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
         speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
-        head = f"| {method} (this repo) | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | "
+        dims = runs[0].get("goal_dims")
+        variant = "" if method != "near" else (" goal: all dims" if dims is None else f" goal dims {dims}")
+        head = f"| {method} (this repo{variant}) | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | "
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} |")
         summary[f"{method}/{dataset}"] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
     lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",

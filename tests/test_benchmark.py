@@ -47,7 +47,7 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
     bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
-    near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo) | play"))
+    near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
     assert "| 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
     assert "| gcbc (this repo) | noisy |" in table
     assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
