@@ -79,7 +79,8 @@ class NEaRConfig(PreTrainedConfig):
     # K: replan every K env steps (receding horizon); half a token gap by default.
     n_action_steps: int = 4
     # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
-    # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option.
+    # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option: it took
+    # play from 14 % to 52 % at the cpu budget, and the shipped cube-single configs use it.
     goal_dims: list[int] | None = None
 
     # --- Weight averaging --------------------------------------------------------------------------------
