@@ -16,3 +16,5 @@ from .configuration_near import NEaRConfig  # noqa: E402  registers policy type 
 from .processor_near import make_near_pre_post_processors  # noqa: E402  registers NEaR's processor steps
 from .envs import OGBenchEnvConfig  # noqa: E402  registers env type "ogbench"
 from . import baselines  # noqa: E402, F401  registers policy types "gcbc" and "gciql"
+
+__all__ = ["NEaRConfig", "OGBenchEnvConfig", "baselines", "make_near_pre_post_processors"]

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
+
+from .memory_fed_config import MemoryFedPolicyConfig
 
 OBS_GOAL = "observation.goal"
 ENERGY_HEADS = ("ae", "scalar")
@@ -21,7 +22,7 @@ ENERGY_HEADS = ("ae", "scalar")
 
 @PreTrainedConfig.register_subclass("near")
 @dataclass
-class NEaRConfig(PreTrainedConfig):
+class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # --- Planning window (Eq. 1) ----------------------------------------------------------------------
     # L tokens: 16 strided tokens span 120 env steps, enough for one reach-grasp-place of cube-single.
     horizon: int = 16
@@ -170,14 +171,6 @@ class NEaRConfig(PreTrainedConfig):
         # LeRobot's EpisodeAwareSampler skips these, so every sampled frame starts a full window.
         return self.token_offsets[-1]
 
-    @property
-    def state_dim(self) -> int:
-        return self.robot_state_feature.shape[0]
-
-    @property
-    def action_dim(self) -> int:
-        return self.action_feature.shape[0]
-
     # --- LeRobot contract -------------------------------------------------------------------------------
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(
@@ -196,30 +189,10 @@ class NEaRConfig(PreTrainedConfig):
         )
 
     def validate_features(self) -> None:
-        if self.robot_state_feature is None:
-            raise ValueError(
-                f"NEaR plans over states and needs a '{OBS_STATE}' input feature; the dataset or env provides "
-                f"{sorted(self.input_features)}."
-            )
-        if self.action_feature is None:
-            raise ValueError(f"NEaR needs an '{ACTION}' output feature for its inverse-dynamics model.")
+        self.check_state_and_action("plans over states")
         if self.goal_dims is not None:
             bad = [d for d in self.goal_dims if not 0 <= d < self.state_dim]
             if bad or not self.goal_dims:
                 raise ValueError(
                     f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim})."
                 )
-
-    @property
-    def observation_delta_indices(self) -> None:
-        # Windows are gathered from an in-memory copy of the dataset's states (see state_memory.py):
-        # LeRobot delta windows of 16 frames cost ~4 ms per item and would make training data-bound.
-        return None
-
-    @property
-    def action_delta_indices(self) -> None:
-        return None
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None

@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
-from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_near.baselines.goal_relabeling import GoalMix
+from lerobot_near.memory_fed_config import MemoryFedPolicyConfig
 
 
 @dataclass
-class GoalConditionedBaselineConfig(PreTrainedConfig):
+class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # --- Actor pi(a | s, g) (OGBench GCActor) -------------------------------------------------------------
     # Hidden layers of the actor MLP (GELU, no LayerNorm); OGBench uses 3 x 512 for every state-based task.
     actor_hidden_dims: tuple[int, ...] = (512, 512, 512)
@@ -73,14 +73,6 @@ class GoalConditionedBaselineConfig(PreTrainedConfig):
         # OGBench never samples an episode's last row (it is only a next observation; `valids` = 0 there).
         return 1
 
-    @property
-    def state_dim(self) -> int:
-        return self.robot_state_feature.shape[0]
-
-    @property
-    def action_dim(self) -> int:
-        return self.action_feature.shape[0]
-
     # --- LeRobot contract ------------------------------------------------------------------------------------
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(
@@ -94,23 +86,4 @@ class GoalConditionedBaselineConfig(PreTrainedConfig):
         return None
 
     def validate_features(self) -> None:
-        if self.robot_state_feature is None:
-            raise ValueError(
-                f"{self.type} conditions on states and needs a '{OBS_STATE}' input feature; the dataset or env "
-                f"provides {sorted(self.input_features)}."
-            )
-        if self.action_feature is None:
-            raise ValueError(f"{self.type} needs an '{ACTION}' output feature.")
-
-    @property
-    def observation_delta_indices(self) -> None:
-        # Goals and next states come from an in-memory copy of the dataset (state_memory.py), not from windows.
-        return None
-
-    @property
-    def action_delta_indices(self) -> None:
-        return None
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
+        self.check_state_and_action("conditions on states")

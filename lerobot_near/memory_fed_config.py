@@ -1,0 +1,46 @@
+"""The LeRobot config contract shared by every policy of this package that trains from StateMemory.
+
+NEaR and the goal-conditioned baselines all take single frames from LeRobot's dataloader and gather
+windows, next states and relabelled goals from the in-memory copy of the dataset (state_memory.py), so
+none asks LeRobot for delta windows, and all need a state input and an action output.
+"""
+
+from __future__ import annotations
+
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+
+class MemoryFedPolicyConfig:
+    """Mixin placed before ``PreTrainedConfig`` in a policy config's bases."""
+
+    @property
+    def state_dim(self) -> int:
+        return self.robot_state_feature.shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.action_feature.shape[0]
+
+    def check_state_and_action(self, purpose: str) -> None:
+        """The state input and action output every memory-fed policy needs; ``purpose`` says why."""
+        if self.robot_state_feature is None:
+            raise ValueError(
+                f"{self.type} {purpose} and needs a '{OBS_STATE}' input feature; the dataset or env provides "
+                f"{sorted(self.input_features)}."
+            )
+        if self.action_feature is None:
+            raise ValueError(f"{self.type} needs an '{ACTION}' output feature.")
+
+    # Windows of 16 frames through LeRobot's delta timestamps cost ~4 ms per item and would make training
+    # data-bound; memory gathers cost microseconds per batch.
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
