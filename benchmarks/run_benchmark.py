@@ -66,7 +66,7 @@ BUDGETS = {
         extra_train_args=["--policy.dim_model=32", "--policy.n_layers=1", "--policy.n_heads=2"],
     ),
     "cpu": Budget(
-        train_episodes=200, val_episodes=20, seeds=[0], eval_episodes=10, curve_episodes=4,
+        train_episodes=200, val_episodes=20, seeds=[0, 1, 2], eval_episodes=10, curve_episodes=4,
         # the baselines see as many training samples as NEaR (256k), not as many minutes: see README
         steps={"near": 4000, "gcbc": 1000, "gciql": 1000}, batch_size={"near": 64, "gcbc": 256, "gciql": 256},
         checkpoints=4, diagnose_episodes=4,
@@ -253,29 +253,33 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
     by = {}
     for r in results:
         if r["final"]:
-            by.setdefault((r["method"], r["dataset"]), []).append(r)
+            dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
+            by.setdefault((r["method"], r["dataset"], dims), []).append(r)
     lines = [
         f"# cube-single benchmark, budget `{budget_name}`",
         "",
         f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles (official: 1000). "
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
-        f"seeds per method: {len(budget.seeds)} (OGBench: 8). Success in %, mean ± std over seeds.",
+        f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds.",
         "",
-        "| method | dataset | steps × batch | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | dataset | steps × batch | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = {}
-    for (method, dataset), runs in sorted(by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), METHODS.index(kv[0][0]))):
+    for (method, dataset, dims), runs in sorted(
+        by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), METHODS.index(kv[0][0]), str(kv[0][2]))
+    ):
         tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
         overall = [r["final"]["overall"] for r in runs]
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
         share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
         speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
-        dims = runs[0].get("goal_dims")
-        variant = "" if method != "near" else (" goal: all dims" if dims is None else f" goal dims {dims}")
-        head = f"| {method} (this repo{variant}) | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | "
+        variant = "" if method != "near" else (" goal: all dims" if dims is None else f" goal dims {list(dims)}")
+        head = f"| {method} (this repo{variant}) | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | {len(runs)} | "
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} |")
-        summary[f"{method}/{dataset}"] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
+        key = f"{method}/{dataset}"
+        key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
+        summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
     lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]

@@ -77,8 +77,10 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     candidate_goal_indices: list[int] | None = None
     # Noise draws per candidate (Fig. 4 uses 12); the plan with the lowest energy over all draws wins.
     samples_per_candidate: int = 1
-    # K: replan every K env steps (receding horizon); half a token gap by default.
-    n_action_steps: int = 4
+    # K: replan every K env steps (receding horizon). K = state_stride replans as the plan's next token
+    # is reached, so the inverse model also acts on the short gaps j < stride; on the same cpu-budget
+    # checkpoints K = 8 gave noisy 38 % and play 68 % against 0 % and 60 % with K = 4 (50 episodes each).
+    n_action_steps: int = 8
     # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
     # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option: it took
     # play from 14 % to 52 % at the cpu budget, and the shipped cube-single configs use it.

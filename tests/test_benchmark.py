@@ -30,12 +30,12 @@ def test_parse_lerobot_train_log(tmp_path):
     assert [p["step"] for p in bench.parse_train_log(log, log_freq=600)] == [600, 1200]  # "1K" is rounded
 
 
-def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float]):
-    run_dir = out / "runs" / f"{method}_{dataset}_seed{seed}"
+def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag=""):
+    run_dir = out / "runs" / f"{method}{tag}_{dataset}_seed{seed}"
     run_dir.mkdir(parents=True)
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
     result = {
-        "method": method, "dataset": dataset, "seed": seed, "steps": 10, "batch_size": 4, "final": final,
+        "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
         "curve": [final], "train_log": [], "speed": {"s_per_step": 0.5, "data_loading_share": 0.02}, "diagnose": None,
     }  # fmt: skip
     (run_dir / "result.json").write_text(json.dumps(result))
@@ -45,13 +45,19 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     _fake_run(tmp_path, "near", "play", 0, [100, 80, 60, 40, 20])
     _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0])
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
+    _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="cube")
     bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
-    assert "| 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
+    assert "| 2 | 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
+    # a goal-dims variant gets its own row, not mixed into the seeds of the other
+    cube_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal dims [19, 20, 21]) | play"))
+    assert "| 1 | 100 | 100 | 100 | 100 | 100 | **100** |" in cube_row
     assert "| gcbc (this repo) | noisy |" in table
     assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
     assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
-    assert summary["near/play"]["n_seeds"] == 2 and abs(summary["near/play"]["overall_mean"] - 56) < 1e-9
+    assert summary["near/play"]["overall_mean"] == 100 and summary["near/play"]["n_seeds"] == 1
+    all_dims = summary["near/play/goal_dims=all"]
+    assert all_dims["n_seeds"] == 2 and abs(all_dims["overall_mean"] - 56) < 1e-9
     assert (tmp_path / "learning_curve.png").exists()
