@@ -88,8 +88,12 @@ def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
     with open(log, "w") as f:
         proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
     if proc.returncode:
-        tail = log.read_text()[-3000:]
-        raise RuntimeError(f"command failed ({proc.returncode}), log {log}:\n{tail}")
+        text = log.read_text()
+        # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
+        causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
+        raise RuntimeError(
+            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
+        )
 
 
 def prepare_dataset(name: str, budget: Budget, data_dir: Path, env: dict) -> tuple[str, Path]:
@@ -155,7 +159,8 @@ def checkpoints(train_dir: Path) -> dict[int, Path]:
     return dict(sorted((int(p.name), p / "pretrained_model") for p in found))
 
 
-def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict) -> dict:
+def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = ()) -> dict:
+    """lerobot-eval on the five cube-single tasks (cached in ``out``); ``extra_args`` e.g. policy overrides."""
     info_path = out / "eval_info.json"
     if not info_path.exists():
         if out.exists():
@@ -163,7 +168,7 @@ def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict) -> di
         cmd = [
             str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}", "--env.type=ogbench",
             "--env.task=cube-single-v0", "--env.render_goal=false", "--env.video=false",
-            f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}",
+            f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}", *extra_args,
         ]  # fmt: skip
         run(cmd, out.parent / f"{out.name}.log", env)
     info = json.loads(info_path.read_text())
