@@ -182,7 +182,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
     run_dir = out / "runs" / f"{method}_{dataset}_seed{seed}"
     result_path = run_dir / "result.json"
     if result_path.exists():
-        return json.loads(result_path.read_text())
+        return add_held_out(json.loads(result_path.read_text()), run_dir, data[1], args, env)
     repo_id, root = data
     steps, train_dir = budget.steps[method], run_dir / "train"
     log_freq = max(min(steps // 20, 200), 1)
@@ -239,9 +239,29 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         "train_wall_s": float(wall.read_text()) if wall.exists() else None, "diagnose": diagnose,
         "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
     }  # fmt: skip
-    tmp = result_path.with_suffix(".tmp")
+    _write_result(result_path, result)
+    return add_held_out(result, run_dir, root, args, env)
+
+
+def _write_result(path: Path, result: dict) -> None:
+    tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result))
-    os.replace(tmp, result_path)
+    os.replace(tmp, path)
+
+
+def add_held_out(result: dict, run_dir: Path, root: Path, args, env) -> dict:
+    """NEaR only: the planner's and the inverse model's errors on the val split (lerobot_near/held_out.py)."""
+    val_root = root.parent / f"{root.name}-val"
+    if result["method"] != "near" or "held_out" in result or not (val_root / "meta" / "info.json").exists():
+        return result
+    out = run_dir / "held_out"
+    cmd = [
+        str(BIN / "lerobot-near-diagnose"), f"--policy_path={run_dir / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}",
+        "--n_episodes=0", f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={args.device}",
+    ]  # fmt: skip
+    run(cmd, run_dir / "held_out.log", env)
+    result["held_out"] = json.loads((out / "held_out.json").read_text())
+    _write_result(run_dir / "result.json", result)
     return result
 
 
@@ -285,6 +305,22 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
         summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
+    held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), str(kv[0][2])))
+            if all(r.get("held_out") for r in runs)]  # fmt: skip
+    if held:
+        j_max = max(int(j) for j in held[0][1][0]["held_out"]["inverse_dynamics_r2_mean"])
+        lines += [
+            "", "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
+            f"target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
+            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: all varying dims |",
+            "|---|---|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for (method, dataset, dims), runs in held:
+            h = [r["held_out"] for r in runs]
+            idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
+            plan = [f"{np.mean([x['plan_next_token_r2'][k] for x in h]):.2f}" for k in ("effector_xyz", "gripper", "cube_xyz", "all_varying_dims")]
+            variant = " goal: all dims" if dims is None else f" goal dims {list(dims)}"
+            lines.append(f"| {method} (this repo{variant}) | {dataset} | " + " | ".join(idm + plan) + " |")
     lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 EPISODES_FILE = "episodes.json"
+HELD_OUT_FILE = "held_out.json"
 
 
 @dataclass
@@ -47,6 +48,9 @@ class DiagnoseConfig:
     seed: int = 1000
     # Episodes drawn in Figs. 4 and 5.
     n_plotted: int = 3
+    # A held-out LeRobotDataset (the -val split of the training data): also report the planner's and the
+    # inverse model's held-out errors (held_out.py) in held_out.json. With n_episodes=0, only that.
+    val_dataset_root: str | None = None
 
 
 def run_diagnostics(cfg: DiagnoseConfig) -> dict:
@@ -72,6 +76,16 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
         pretrained_path=cfg.policy_path,
         preprocessor_overrides={"device_processor": {"device": cfg.device}},
     )
+    out_dir = Path(cfg.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    held_out = None
+    if cfg.val_dataset_root:
+        from lerobot_near.held_out import held_out_errors
+
+        held_out = held_out_errors(policy, pre, cfg.val_dataset_root)
+        _write_json(out_dir / HELD_OUT_FILE, held_out)
+    if cfg.n_episodes == 0:
+        return {"policy_path": str(cfg.policy_path), "held_out": held_out, "episodes": []}
     env_cfg = OGBenchEnvConfig(task=cfg.task, task_ids=cfg.task_ids, render_goal=False, video=False)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)
     episodes = []
@@ -109,16 +123,19 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
         "samples_per_candidate": policy.config.samples_per_candidate,
         "success_rate": float(np.mean([e["success"] for e in episodes])),
         "episodes": episodes,
+        "held_out": held_out,
     }
-    out_dir = Path(cfg.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / f".{EPISODES_FILE}.tmp"
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, out_dir / EPISODES_FILE)
+    _write_json(out_dir / EPISODES_FILE, result)
     plot_success_length_cdf([result], out_dir / "fig3_success_length_cdf.png")
     plot_energy_over_goal_index(result, out_dir / "fig4_energy_over_goal_index.png", cfg.n_plotted)
     plot_chosen_goal_index(result, out_dir / "fig5_chosen_goal_index.png", cfg.n_plotted)
     return result
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj))
+    os.replace(tmp, path)
 
 
 def _pyplot():
@@ -217,7 +234,10 @@ def main():
     register_third_party_plugins()
     cfg = draccus.parse(DiagnoseConfig)
     result = run_diagnostics(cfg)
-    print(f"success {100 * result['success_rate']:.1f}% over {len(result['episodes'])} episodes; figures in {cfg.output_dir}")
+    if result.get("held_out"):
+        print(f"held-out errors: {json.dumps(result['held_out'])}")
+    if result["episodes"]:
+        print(f"success {100 * result['success_rate']:.1f}% over {len(result['episodes'])} episodes; figures in {cfg.output_dir}")
 
 
 if __name__ == "__main__":

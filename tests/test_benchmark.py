@@ -30,7 +30,12 @@ def test_parse_lerobot_train_log(tmp_path):
     assert [p["step"] for p in bench.parse_train_log(log, log_freq=600)] == [600, 1200]  # "1K" is rounded
 
 
-def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag=""):
+def _held_out(id_r2: float, plan_r2: float) -> dict:
+    return {"inverse_dynamics_r2_mean": {"1": id_r2, "8": id_r2 - 0.2},
+            "plan_next_token_r2": {"effector_xyz": plan_r2, "gripper": 0.5, "cube_xyz": 0.9, "all_varying_dims": 0.7}}  # fmt: skip
+
+
+def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None):
     run_dir = out / "runs" / f"{method}{tag}_{dataset}_seed{seed}"
     run_dir.mkdir(parents=True)
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
@@ -38,12 +43,14 @@ def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[fl
         "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
         "curve": [final], "train_log": [], "speed": {"s_per_step": 0.5, "data_loading_share": 0.02}, "diagnose": None,
     }  # fmt: skip
+    if held_out:
+        result["held_out"] = held_out
     (run_dir / "result.json").write_text(json.dumps(result))
 
 
 def test_report_aggregates_seeds_beside_the_references(tmp_path):
-    _fake_run(tmp_path, "near", "play", 0, [100, 80, 60, 40, 20])
-    _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0])
+    _fake_run(tmp_path, "near", "play", 0, [100, 80, 60, 40, 20], held_out=_held_out(0.9, 0.8))
+    _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0], held_out=_held_out(0.8, 0.6))
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
     _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="cube")
     bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
@@ -56,6 +63,10 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     assert "| gcbc (this repo) | noisy |" in table
     assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
     assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
+    # the held-out table: inverse model at j = 1 and j = stride, planner per dim group, averaged over seeds
+    held = [line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play | 0.85")]
+    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | 0.70 |"], table
+    assert "inverse model j = 8" in table
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
     assert summary["near/play"]["overall_mean"] == 100 and summary["near/play"]["n_seeds"] == 1
     all_dims = summary["near/play/goal_dims=all"]

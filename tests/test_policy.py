@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -214,3 +215,38 @@ def test_ema_update_moves_toward_live_weights_and_is_used_for_acting(tiny_datase
     assert all(not p.requires_grad for p in policy.ema.parameters())
     optimised = {id(p) for g in policy.get_optim_params() for p in g["params"]}
     assert not optimised & {id(p) for p in policy.ema.parameters()}
+
+
+def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_dataset, tmp_path):
+    """lerobot-near-diagnose --n_episodes=0 --val_dataset_root=...: training must raise both R^2.
+
+    Measured on the training episodes: a 150-step model of 8 synthetic episodes does not generalise, and what
+    is tested here is the measurement (a real val split is what the benchmark passes).
+    """
+    from lerobot_near.diagnostics import DiagnoseConfig, run_diagnostics
+    from lerobot_near.held_out import held_out_errors
+
+    ds, _ = tiny_dataset
+    val = ds
+    policy, pre, post, _ = trained
+    torch.manual_seed(0)
+    untrained, untrained_pre, _ = make_tiny_policy(ds)
+    before = held_out_errors(untrained.eval(), untrained_pre, str(val.root), n_samples=512)
+    after = held_out_errors(policy, pre, str(val.root), n_samples=512)
+    assert sorted(after["inverse_dynamics_r2"]) == ["1", "2"]  # j = 1 and the stride (2)
+    assert all(len(v) == 5 for v in after["inverse_dynamics_r2"].values())
+    assert after["inverse_dynamics_r2_mean"]["2"] > before["inverse_dynamics_r2_mean"]["2"] + 0.2, (before, after)
+    plan_before, plan_after = before["plan_next_token_r2"], after["plan_next_token_r2"]
+    assert set(plan_after) == {"effector_xyz", "gripper", "cube_xyz", "all_varying_dims"}
+    assert plan_after["all_varying_dims"] > plan_before["all_varying_dims"] + 0.2, (plan_before, plan_after)
+
+    ckpt = tmp_path / "ckpt"
+    policy.save_pretrained(ckpt)
+    pre.save_pretrained(ckpt)
+    post.save_pretrained(ckpt)
+    result = run_diagnostics(DiagnoseConfig(policy_path=str(ckpt), n_episodes=0, val_dataset_root=str(val.root),
+                                            output_dir=str(tmp_path / "diag")))  # fmt: skip
+    saved = json.loads((tmp_path / "diag" / "held_out.json").read_text())
+    assert saved == result["held_out"]
+    for j, r2 in after["inverse_dynamics_r2_mean"].items():  # 2048 samples there, 512 here
+        assert abs(saved["inverse_dynamics_r2_mean"][j] - r2) < 0.02
