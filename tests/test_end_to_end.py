@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from safetensors.torch import load_file
 
 BIN = Path(sys.executable).parent
 TINY = ["--policy.horizon=6", "--policy.state_stride=2", "--policy.dim_model=32", "--policy.n_layers=1",
@@ -38,6 +39,13 @@ def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
     assert "'task_group': 'cube-single', 'task_id': 2" in log
     ckpt = train_dir / "checkpoints" / "last" / "pretrained_model"
     assert json.loads((ckpt / "config.json").read_text())["type"] == "near"
+
+    # LeRobot's resume continues NEaR's run: weights, optimizer, data order and the EMA counter
+    log = _cli([str(BIN / "lerobot-train"), f"--config_path={ckpt / 'train_config.json'}", "--resume=true",
+                "--steps=6", "--env_eval_freq=0"])  # fmt: skip
+    assert "Resuming data order" in log and "step:6" in log
+    resumed = load_file(train_dir / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors")
+    assert int(resumed["ema_updates"]) == 6  # 4 before the resume + 2 after: the EMA state was restored
 
     eval_dir = tmp_path / "eval"
     _cli([
