@@ -1,7 +1,7 @@
 """Reproduce the paper's cube-single comparison with one command: data, lerobot-train, lerobot-eval, figures.
 
     python benchmarks/run_benchmark.py --budget=smoke                  # minutes: checks the chain
-    python benchmarks/run_benchmark.py --budget=cpu                    # ~1 h of training per run, 2 CPU cores
+    python benchmarks/run_benchmark.py --budget=cpu                    # 25-35 min of training per run, 2 CPU cores
     python benchmarks/run_benchmark.py --budget=paper --device=cuda    # OGBench's protocol, for a GPU
 
 For every dataset (play, noisy), method (near, gcbc, gciql) and seed it collects the data with OGBench's
