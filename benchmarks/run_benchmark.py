@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_near.datasets.atomic import write_text_atomic
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 DATASETS = ("play", "noisy")
@@ -79,6 +81,14 @@ BUDGETS = {
 }
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
+
+
+def subprocess_env(threads: int = 0) -> dict:
+    """The environment of every command the benchmark runs: headless GL, offline hub, no wandb."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    if threads:
+        env["OMP_NUM_THREADS"] = str(threads)
+    return env
 
 
 def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
@@ -182,7 +192,11 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
     run_dir = out / "runs" / f"{method}_{dataset}_seed{seed}"
     result_path = run_dir / "result.json"
     if result_path.exists():
-        return add_held_out(json.loads(result_path.read_text()), run_dir, data[1], args, env)
+        result = json.loads(result_path.read_text())
+        if "held_out" not in result:  # a run finished before the held-out stage existed
+            result["held_out"] = measure_held_out(method, run_dir, data[1], args, env)
+            write_text_atomic(result_path, json.dumps(result))
+        return result
     repo_id, root = data
     steps, train_dir = budget.steps[method], run_dir / "train"
     log_freq = max(min(steps // 20, 200), 1)
@@ -238,31 +252,24 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         "final": curve[-1] if curve else None, "curve": curve, "train_log": log_points, "speed": speed,
         "train_wall_s": float(wall.read_text()) if wall.exists() else None, "diagnose": diagnose,
         "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
+        "held_out": measure_held_out(method, run_dir, root, args, env),
     }  # fmt: skip
-    _write_result(result_path, result)
-    return add_held_out(result, run_dir, root, args, env)
+    write_text_atomic(result_path, json.dumps(result))
+    return result
 
 
-def _write_result(path: Path, result: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result))
-    os.replace(tmp, path)
-
-
-def add_held_out(result: dict, run_dir: Path, root: Path, args, env) -> dict:
+def measure_held_out(method: str, run_dir: Path, root: Path, args, env) -> dict | None:
     """NEaR only: the planner's and the inverse model's errors on the val split (lerobot_near/held_out.py)."""
     val_root = root.parent / f"{root.name}-val"
-    if result["method"] != "near" or "held_out" in result or not (val_root / "meta" / "info.json").exists():
-        return result
+    if method != "near" or not (val_root / "meta" / "info.json").exists():
+        return None
     out = run_dir / "held_out"
     cmd = [
         str(BIN / "lerobot-near-diagnose"), f"--policy_path={run_dir / 'train' / 'checkpoints' / 'last' / 'pretrained_model'}",
         "--n_episodes=0", f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={args.device}",
     ]  # fmt: skip
     run(cmd, run_dir / "held_out.log", env)
-    result["held_out"] = json.loads((out / "held_out.json").read_text())
-    _write_result(run_dir / "result.json", result)
-    return result
+    return json.loads((out / "held_out.json").read_text())
 
 
 def _mean_std(values: list[float]) -> str:
@@ -271,6 +278,13 @@ def _mean_std(values: list[float]) -> str:
     if len(values) == 1:
         return f"{values[0]:.0f}"
     return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
+
+
+def _row_label(method: str, goal_dims: tuple[int, ...] | None) -> str:
+    """NEaR rows name their goal dims, the variant that matters most on OGBench goals."""
+    if method != "near":
+        return f"{method} (this repo)"
+    return f"{method} (this repo goal: all dims)" if goal_dims is None else f"{method} (this repo goal dims {list(goal_dims)})"
 
 
 def write_report(out: Path, budget_name: str, budget: Budget) -> None:
@@ -299,8 +313,7 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
         share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
         speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
-        variant = "" if method != "near" else (" goal: all dims" if dims is None else f" goal dims {list(dims)}")
-        head = f"| {method} (this repo{variant}) | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | {len(runs)} | "
+        head = f"| {_row_label(method, dims)} | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | {len(runs)} | "
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} |")
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
@@ -319,16 +332,15 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
             h = [r["held_out"] for r in runs]
             idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
             plan = [f"{np.mean([x['plan_next_token_r2'][k] for x in h]):.2f}" for k in ("effector_xyz", "gripper", "cube_xyz", "all_varying_dims")]
-            variant = " goal: all dims" if dims is None else f" goal dims {list(dims)}"
-            lines.append(f"| {method} (this repo{variant}) | {dataset} | " + " | ".join(idm + plan) + " |")
+            lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
     lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]
     figures = make_figures(out, results)
     if figures:
         lines += ["", "Figures: " + ", ".join(f"`{f.relative_to(out)}`" for f in figures)]
-    (out / "results.md").write_text("\n".join(lines) + "\n")
-    (out / "results.json").write_text(json.dumps({"budget": budget_name, "config": asdict(budget), "summary": summary, "runs": results}, indent=1))
+    write_text_atomic(out / "results.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "results.json", json.dumps({"budget": budget_name, "config": asdict(budget), "summary": summary, "runs": results}, indent=1))
     print("\n".join(lines))
 
 
@@ -396,9 +408,7 @@ def main():
     out = Path(args.out or ROOT / "benchmarks" / "results" / args.budget)
     data_dir = Path(args.data_dir or ROOT / "benchmarks" / "results" / "data")
     out.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
-    if args.threads:
-        env["OMP_NUM_THREADS"] = str(args.threads)
+    env = subprocess_env(args.threads)
     if not args.report_only:
         seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else budget.seeds
         for dataset in args.datasets.split(","):

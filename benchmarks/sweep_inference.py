@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_benchmark import evaluate  # noqa: E402
+from run_benchmark import evaluate, subprocess_env  # noqa: E402
+
+from lerobot_near.datasets.atomic import write_text_atomic  # noqa: E402
 
 
 def parse_setting(text: str) -> tuple[str, tuple[str, ...]]:
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if missing:
         raise FileNotFoundError(f"No checkpoint (config.json) in {missing}: pass …/checkpoints/<step>/pretrained_model folders.")
     out = Path(args.out)
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1"}
+    env = subprocess_env()
     rows = []
     for i, ckpt in enumerate(args.policy_paths):
         for label, flags in settings:
@@ -64,11 +65,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         tasks = " | ".join(f"{r['per_task'][str(t)]:.0f}" for t in range(1, 6))
         flags = " ".join(r["flags"]) or "(checkpoint's config)"
         lines.append(f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** |")
-    out.mkdir(parents=True, exist_ok=True)
-    for fname, text in (("sweep.md", "\n".join(lines) + "\n"), ("sweep.json", json.dumps(rows, indent=1))):
-        tmp = out / f".{fname}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, out / fname)
+    write_text_atomic(out / "sweep.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "sweep.json", json.dumps(rows, indent=1))
     print("\n".join(lines))
     return rows
 

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from lerobot_near.datasets.atomic import write_text_atomic
 
 EPISODES_FILE = "episodes.json"
 HELD_OUT_FILE = "held_out.json"
@@ -83,7 +84,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
         from lerobot_near.held_out import held_out_errors
 
         held_out = held_out_errors(policy, pre, cfg.val_dataset_root)
-        _write_json(out_dir / HELD_OUT_FILE, held_out)
+        write_text_atomic(out_dir / HELD_OUT_FILE, json.dumps(held_out))
     if cfg.n_episodes == 0:
         return {"policy_path": str(cfg.policy_path), "held_out": held_out, "episodes": []}
     env_cfg = OGBenchEnvConfig(task=cfg.task, task_ids=cfg.task_ids, render_goal=False, video=False)
@@ -125,17 +126,11 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
         "episodes": episodes,
         "held_out": held_out,
     }
-    _write_json(out_dir / EPISODES_FILE, result)
+    write_text_atomic(out_dir / EPISODES_FILE, json.dumps(result))
     plot_success_length_cdf([result], out_dir / "fig3_success_length_cdf.png")
     plot_energy_over_goal_index(result, out_dir / "fig4_energy_over_goal_index.png", cfg.n_plotted)
     plot_chosen_goal_index(result, out_dir / "fig5_chosen_goal_index.png", cfg.n_plotted)
     return result
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj))
-    os.replace(tmp, path)
 
 
 def _pyplot():

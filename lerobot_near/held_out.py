@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from .energy import boundary_mask, refine
+from .planning import plan
 from .state_memory import StateMemory
 
 # cube-single state layout (see README): the dims that decide what the arm does next.
@@ -42,42 +42,38 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
             f"{dataset_root} has {raw_states.states.shape[1]}-dim states, the checkpoint {cfg.state_dim}: "
             "pass the val split of the dataset it was trained on."
         )
+    # The policy's own preprocessor: its normalization, and its device.
     batch = preprocessor({OBS_STATE: raw_states.states, ACTION: raw_actions.states})
-    states = batch[OBS_STATE].float().cpu()
-    actions = batch[ACTION].float().cpu()
-    memory = StateMemory(states, raw_states.episode_start, raw_states.episode_end)
-    energy, inverse_dynamics = (m.cpu() for m in policy._acting_modules())
-    gen = torch.Generator().manual_seed(seed)
+    states, actions = batch[OBS_STATE].float(), batch[ACTION].float()
+    device = states.device
+    memory = StateMemory(states, raw_states.episode_start, raw_states.episode_end).to(device)
+    energy, inverse_dynamics = policy._acting_modules()
 
     def frames_with(room: int) -> torch.Tensor:
-        ok = torch.nonzero(memory.steps_to_episode_end(torch.arange(len(memory))) >= room)[:, 0]
+        ok = torch.nonzero(memory.steps_to_episode_end(torch.arange(len(memory), device=device)) >= room)[:, 0]
         if len(ok) == 0:
             raise ValueError(f"No episode in {dataset_root} is longer than {room} frames.")
-        return ok[torch.randint(len(ok), (n_samples,), generator=gen)]
+        return ok[torch.randint(len(ok), (n_samples,), device=device)]
 
     stride = cfg.state_stride
-    id_r2 = {}
-    with torch.no_grad():
-        for j in sorted({1, max(stride // 2, 1), stride}):
-            index = frames_with(j)
-            target = memory.gather(index, torch.tensor([j]))[:, 0]
-            pred = inverse_dynamics(states[index], target, torch.full((n_samples,), j / stride))
-            id_r2[str(j)] = [round(float(v), 4) for v in _r2(pred, actions[index])]
+    # Seeded draws (frames, planning noise) without touching the caller's RNG state.
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
+        torch.manual_seed(seed)
+        id_r2 = {}
+        with torch.no_grad():
+            for j in sorted({1, max(stride // 2, 1), stride}):
+                index = frames_with(j)
+                target = memory.gather(index, torch.tensor([j], device=device))[:, 0]
+                pred = inverse_dynamics(states[index], target, torch.full((n_samples,), j / stride, device=device))
+                id_r2[str(j)] = [round(float(v), 4) for v in _r2(pred, actions[index])]
 
-    # Plan from pure noise toward the true state at the last token; compare the first free token.
-    offsets = torch.as_tensor(cfg.token_offsets)
-    index = frames_with(int(offsets[-1]))
-    window = memory.gather(index, offsets)  # (N, L, D)
-    p = cfg.prefix_length
-    goal_index = torch.full((n_samples,), cfg.horizon - 1, dtype=torch.long)
-    free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, p, policy.goal_dim_mask.cpu()
-                                      if policy.goal_dim_mask is not None else None)  # fmt: skip
-    start = torch.where(free, torch.randn(window.shape, generator=gen), window)
-    with torch.inference_mode(False):
-        planned = refine(
-            energy, start.clone(), window.clone(), free, token_types, policy.step_size.detach().cpu().clone(),
-            cfg.num_inference_refine_steps, create_graph=False,
-        )[-1].states.detach()  # fmt: skip
+        # Plan exactly as inference does (Eq. 9-12), one candidate: the true state at the last token as goal.
+        p = cfg.prefix_length
+        window = memory.gather(frames_with(cfg.token_offsets[-1]), torch.tensor(cfg.token_offsets, device=device))
+        planned = plan(
+            energy, window[:, :p], window[:, -1], [cfg.horizon - 1], cfg.horizon, policy.step_size.detach(),
+            cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask,
+        ).trajectory  # fmt: skip
     next_pred, next_true = planned[:, p], window[:, p]
     r2 = _r2(next_pred, next_true)
     plan_r2 = {name: round(float(r2[dims].mean()), 4) for name, dims in STATE_GROUPS.items() if max(dims) < cfg.state_dim}

@@ -58,3 +58,16 @@ def atomic_outputs(dests: Sequence[str | Path], overwrite: bool = False) -> Iter
         for tmp in tmps:
             if tmp.exists():
                 _remove(tmp)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Replace one small file (a JSON report) in a single rename, so readers never see half of it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
