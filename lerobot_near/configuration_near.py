@@ -78,8 +78,9 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Noise draws per candidate (Fig. 4 uses 12); the plan with the lowest energy over all draws wins.
     samples_per_candidate: int = 1
     # K: replan every K env steps (receding horizon). K = state_stride replans as the plan's next token
-    # is reached, so the inverse model also acts on the short gaps j < stride; on the same cpu-budget
-    # checkpoints K = 8 gave noisy 38 % and play 68 % against 0 % and 60 % with K = 4 (50 episodes each).
+    # is reached, so the inverse model also acts on the short gaps j < stride; on the cpu-budget seed-0
+    # checkpoints K = 8 gave play 72 % and noisy 32 % against 52 % and 0 % with K = 4 (50 episodes each,
+    # benchmarks/reports/cpu/ablations.md).
     n_action_steps: int = 8
     # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
     # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option: it took
