@@ -2,6 +2,7 @@
 
     python benchmarks/run_benchmark.py --budget=smoke                  # minutes: checks the chain
     python benchmarks/run_benchmark.py --budget=cpu                    # 25-35 min of training per run, 2 CPU cores
+    python benchmarks/run_benchmark.py --budget=cpu-1h --datasets=play # one hour of one core per run (run two at once)
     python benchmarks/run_benchmark.py --budget=paper --device=cuda    # OGBench's protocol, for a GPU
 
 For every dataset (play, noisy), method (near, gcbc, gciql) and seed it collects the data with OGBench's
@@ -58,6 +59,11 @@ class Budget:
     diagnose_episodes: int  # per task, lerobot-near-diagnose with N=12 draws per t_g
     episode_length: int = 1001
     extra_train_args: list[str] = field(default_factory=list)
+    # Wall-clock training budget per run: the step count is calibrated on this machine before training
+    # (a short lerobot-train with the same settings), so a faster CPU fits more steps in the same time.
+    train_seconds: float | None = None
+    # torch threads per run (OMP_NUM_THREADS); 0 leaves the default. 1 lets two runs share a 2-core machine.
+    threads: int = 0
 
 
 BUDGETS = {
@@ -72,6 +78,14 @@ BUDGETS = {
         # the baselines see as many training samples as NEaR (256k), not as many minutes: see README
         steps={"near": 4000, "gcbc": 1000, "gciql": 1000}, batch_size={"near": 64, "gcbc": 256, "gciql": 256},
         checkpoints=4, diagnose_episodes=4,
+    ),
+    # One hour of training on one core per run, on the full-size datasets, OGBench's evaluation protocol.
+    # ``steps`` only bounds the calibration; the run's step count comes from the measured s/step.
+    "cpu-1h": Budget(
+        train_episodes=1000, val_episodes=100, seeds=[0, 1, 2], eval_episodes=50, curve_episodes=10,
+        steps={"near": 100_000, "gcbc": 1_000_000, "gciql": 1_000_000},
+        batch_size={"near": 64, "gcbc": 256, "gciql": 256}, checkpoints=4, diagnose_episodes=0,
+        train_seconds=3600.0, threads=1,
     ),
     "paper": Budget(
         train_episodes=1000, val_episodes=100, seeds=list(range(8)), eval_episodes=50, curve_episodes=10,
@@ -187,9 +201,79 @@ def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra
     return {"per_task": per_task, "overall": float(info["overall"]["pc_success"]), "eval_s": info["overall"].get("eval_s")}
 
 
+def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
+    return f"{method}{tag}_{dataset}_seed{seed}"
+
+
+def machine_info() -> dict:
+    """What a timing depends on: the CPU model, its vector/bf16 flags, the cores."""
+    model, flags = "unknown", set()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model == "unknown":
+                model = value.strip()
+            elif key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    wanted = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+    return {"cpu_model": model, "cpu_flags": [f for f in wanted if f in flags], "cores": os.cpu_count()}
+
+
+def native_bf16(info: dict) -> bool:
+    """bf16 autocast pays off only with native bf16 matmuls (AVX512-BF16 or AMX); without them it is ~10x
+    slower than fp32 (measured on an AVX2-only EPYC), so the dtype follows the CPU's flags."""
+    return bool({"avx512_bf16", "amx_bf16"} & set(info["cpu_flags"]))
+
+
+def git_revision() -> str:
+    proc = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=ROOT)
+    return proc.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if proc.returncode == 0 else "unknown"
+
+
+def train_command(method: str, dataset: str, seed: int, budget: Budget, data: tuple[str, Path], args, steps: int,
+                  train_dir: Path, log_freq: int, save_freq: int) -> list[str]:  # fmt: skip
+    repo_id, root = data
+    cmd = [
+        str(BIN / "lerobot-train"), f"--config_path={ROOT / 'configs' / f'{method}_cube_single_{dataset}.json'}",
+        f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--policy.device={args.device}",
+        f"--steps={steps}", f"--batch_size={budget.batch_size[method]}", f"--save_freq={save_freq}",
+        f"--log_freq={log_freq}", f"--seed={1000 + seed}", f"--output_dir={train_dir}",
+        f"--policy.use_amp={str(args.use_amp).lower()}",
+    ]  # fmt: skip
+    if method not in BASELINE_SKIPS_EXTRA:
+        cmd += budget.extra_train_args
+    return cmd
+
+
+def calibrate_steps(method: str, dataset: str, seed: int, budget: Budget, data, run_dir: Path, args, env) -> dict:
+    """The step count that fills ``budget.train_seconds``: a short lerobot-train with the run's own settings
+    (same data, batch, dtype, threads, machine load), timed by LeRobot's own per-step log (update + data)."""
+    path = run_dir / "calibration.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    probe_steps, log_freq = 60, 20
+    probe_dir = run_dir / "calibration"
+    if probe_dir.exists():
+        shutil.rmtree(probe_dir)
+    cmd = train_command(method, dataset, seed, budget, data, args, probe_steps, probe_dir, log_freq, probe_steps)
+    run(cmd, run_dir / "calibration.log", env)
+    points = parse_train_log(run_dir / "calibration.log", log_freq)
+    if not points:
+        raise RuntimeError(f"calibration of {run_dir.name} logged no step times: see {run_dir / 'calibration.log'}")
+    # the first log window holds the warm-up steps
+    s_per_step = float(np.median([p["updt_s"] + p["data_s"] for p in points[1:] or points]))
+    steps = int(min(budget.train_seconds / s_per_step, budget.steps[method]))
+    calibration = {"probe_steps": probe_steps, "s_per_step": s_per_step, "steps": steps, "train_seconds": budget.train_seconds}
+    shutil.rmtree(probe_dir)
+    write_text_atomic(path, json.dumps(calibration))
+    return calibration
+
+
 def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[str, Path], out: Path, args, env) -> dict:
     """Train, evaluate every checkpoint and (for NEaR) diagnose one (method, dataset, seed)."""
-    run_dir = out / "runs" / f"{method}_{dataset}_seed{seed}"
+    run_dir = out / "runs" / run_name(method, dataset, seed, args.tag)
     result_path = run_dir / "result.json"
     if result_path.exists():
         result = json.loads(result_path.read_text())
@@ -198,21 +282,20 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
             write_text_atomic(result_path, json.dumps(result))
         return result
     repo_id, root = data
-    steps, train_dir = budget.steps[method], run_dir / "train"
+    calibration = None
+    if budget.train_seconds:
+        calibration = calibrate_steps(method, dataset, seed, budget, data, run_dir, args, env)
+        steps = calibration["steps"]
+    else:
+        steps = budget.steps[method]
+    train_dir = run_dir / "train"
     log_freq = max(min(steps // 20, 200), 1)
     train_log = run_dir / "train.log"
     if steps not in checkpoints(train_dir):
         if train_dir.exists():
             shutil.rmtree(train_dir)
-        cmd = [
-            str(BIN / "lerobot-train"), f"--config_path={ROOT / 'configs' / f'{method}_cube_single_{dataset}.json'}",
-            f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--policy.device={args.device}",
-            f"--steps={steps}", f"--batch_size={budget.batch_size[method]}",
-            f"--save_freq={max(steps // budget.checkpoints, 1)}", f"--log_freq={log_freq}",
-            f"--seed={1000 + seed}", f"--output_dir={train_dir}",
-        ]  # fmt: skip
-        if method not in BASELINE_SKIPS_EXTRA:
-            cmd += budget.extra_train_args
+        save_freq = max(steps // budget.checkpoints, 1)
+        cmd = train_command(method, dataset, seed, budget, data, args, steps, train_dir, log_freq, save_freq)
         start = time.time()
         run(cmd, train_log, env)
         (run_dir / "train_wall_s.txt").write_text(f"{time.time() - start:.1f}\n")
@@ -253,6 +336,8 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         "train_wall_s": float(wall.read_text()) if wall.exists() else None, "diagnose": diagnose,
         "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
         "held_out": measure_held_out(method, run_dir, root, args, env),
+        "calibration": calibration, "use_amp": args.use_amp, "threads": budget.threads or args.threads or None,
+        "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
     }  # fmt: skip
     write_text_atomic(result_path, json.dumps(result))
     return result
@@ -282,18 +367,36 @@ def _mean_std(values: list[float]) -> str:
 
 def _row_label(method: str, goal_dims: tuple[int, ...] | None) -> str:
     """NEaR rows name their goal dims, the variant that matters most on OGBench goals."""
-    if method != "near":
+    if not method.startswith("near"):
         return f"{method} (this repo)"
     return f"{method} (this repo goal: all dims)" if goal_dims is None else f"{method} (this repo goal dims {list(goal_dims)})"
 
 
-def write_report(out: Path, budget_name: str, budget: Budget) -> None:
-    results = [json.loads(p.read_text()) for p in sorted(out.glob("runs/*/result.json"))]
+def publish_result(result: dict, report_dir: Path) -> Path:
+    """A finished run's small result file, committed under benchmarks/reports/<budget>/runs/: the report is
+    rebuilt from all of them, so runs made in different sessions (and checkouts) add up into one table."""
+    path = report_dir / "runs" / f"{run_name(result['method'], result['dataset'], result['seed'], result.get('tag', ''))}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(result, indent=1))
+    return path
+
+
+def training_minutes(result: dict) -> float | None:
+    """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line."""
+    log = result.get("train_log") or []
+    if len(log) < 2 or log[-1]["step"] == log[0]["step"]:
+        return None
+    per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
+    return per_step * result["steps"] / 60
+
+
+def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
+    results = [json.loads(p.read_text()) for p in sorted(report_dir.glob("runs/*.json"))]
     by = {}
     for r in results:
         if r["final"]:
             dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
-            by.setdefault((r["method"], r["dataset"], dims), []).append(r)
+            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims), []).append(r)
     lines = [
         f"# cube-single benchmark, budget `{budget_name}`",
         "",
@@ -301,20 +404,27 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
         f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds.",
         "",
-        "| method | dataset | steps × batch | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | dataset | steps × batch | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | revision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = {}
-    for (method, dataset, dims), runs in sorted(
-        by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), METHODS.index(kv[0][0]), str(kv[0][2]))
-    ):
+    def order(item):
+        (method, dataset, dims), runs = item
+        return DATASETS.index(dataset), METHODS.index(runs[0]["method"]), method, str(dims)
+
+    for (method, dataset, dims), runs in sorted(by.items(), key=order):
         tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
         overall = [r["final"]["overall"] for r in runs]
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
         share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
         speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
-        head = f"| {_row_label(method, dims)} | {dataset} | {runs[0]['steps']} × {runs[0]['batch_size']} | {len(runs)} | "
-        lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} |")
+        steps = sorted({r["steps"] for r in runs})
+        steps_text = str(steps[0]) if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
+        minutes = [m for m in map(training_minutes, runs) if m]
+        revisions = ", ".join(sorted({r.get("revision", "?")[:8] for r in runs}))
+        head = (f"| {_row_label(method, dims)} | {dataset} | {steps_text} × {runs[0]['batch_size']} | "
+                f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
+        lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
         summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
@@ -336,11 +446,11 @@ def write_report(out: Path, budget_name: str, budget: Budget) -> None:
     lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]
-    figures = make_figures(out, results)
+    figures = make_figures(report_dir, results)
     if figures:
-        lines += ["", "Figures: " + ", ".join(f"`{f.relative_to(out)}`" for f in figures)]
-    write_text_atomic(out / "results.md", "\n".join(lines) + "\n")
-    write_text_atomic(out / "results.json", json.dumps({"budget": budget_name, "config": asdict(budget), "summary": summary, "runs": results}, indent=1))
+        lines += ["", "Figures: " + ", ".join(f"`{f.relative_to(report_dir)}`" for f in figures)]
+    write_text_atomic(report_dir / "results.md", "\n".join(lines) + "\n")
+    write_text_atomic(report_dir / "results.json", json.dumps({"budget": budget_name, "config": asdict(budget), "summary": summary}, indent=1))
     print("\n".join(lines))
 
 
@@ -385,10 +495,6 @@ def make_figures(out: Path, results: list[dict]) -> list[Path]:
         fig.savefig(path, dpi=110)
         plt.close(fig)
         figures.append(path)
-    for r in results:
-        if r.get("diagnose"):
-            d = Path(r["diagnose"]).parent
-            figures += [p for p in (d / "fig4_energy_over_goal_index.png", d / "fig5_chosen_goal_index.png") if p.exists()]
     return figures
 
 
@@ -400,14 +506,24 @@ def main():
     p.add_argument("--seeds", default=None, help="comma-separated; default: the budget's")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=0, help="OMP_NUM_THREADS for the subprocesses (0: leave unset)")
-    p.add_argument("--out", default=None, help="default benchmarks/results/<budget>")
+    p.add_argument("--out", default=None, help="runs (checkpoints, logs); default benchmarks/results/<budget>")
+    p.add_argument("--report_dir", default=None, help="result files and report; default benchmarks/reports/<budget>")
+    p.add_argument("--tag", default="", help="names a recipe variant: its runs get rows of their own")
+    p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
+                   help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     p.add_argument("--data_dir", default=None, help="default benchmarks/results/data (shared across budgets)")
     p.add_argument("--report_only", action="store_true", help="rebuild results.md/json and figures from finished runs")
     args = p.parse_args()
     budget = BUDGETS[args.budget]
     out = Path(args.out or ROOT / "benchmarks" / "results" / args.budget)
     data_dir = Path(args.data_dir or ROOT / "benchmarks" / "results" / "data")
+    report_dir = Path(args.report_dir or ROOT / "benchmarks" / "reports" / args.budget)
     out.mkdir(parents=True, exist_ok=True)
+    args.threads = args.threads or budget.threads
+    if args.use_amp == "auto":
+        args.use_amp = args.device.startswith("cuda") or (args.device == "cpu" and native_bf16(machine_info()))
+    else:
+        args.use_amp = args.use_amp == "true"
     env = subprocess_env(args.threads)
     if not args.report_only:
         seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else budget.seeds
@@ -416,8 +532,9 @@ def main():
             for method in args.methods.split(","):
                 for seed in seeds:
                     r = run_one(method, dataset, seed, budget, data, out, args, env)
+                    publish_result(r, report_dir)
                     print(f"== {method} {dataset} seed {seed}: {r['final']['overall'] if r['final'] else '–'} % success", flush=True)
-    write_report(out, args.budget, budget)
+    write_report(report_dir, args.budget, budget)
 
 
 if __name__ == "__main__":

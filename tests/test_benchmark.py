@@ -36,8 +36,6 @@ def _held_out(id_r2: float, plan_r2: float) -> dict:
 
 
 def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None):
-    run_dir = out / "runs" / f"{method}{tag}_{dataset}_seed{seed}"
-    run_dir.mkdir(parents=True)
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
     result = {
         "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
@@ -45,20 +43,21 @@ def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[fl
     }  # fmt: skip
     if held_out:
         result["held_out"] = held_out
-    (run_dir / "result.json").write_text(json.dumps(result))
+    result["tag"], result["revision"] = tag, "0123456789abcdef"
+    bench.publish_result(result, out)
 
 
 def test_report_aggregates_seeds_beside_the_references(tmp_path):
     _fake_run(tmp_path, "near", "play", 0, [100, 80, 60, 40, 20], held_out=_held_out(0.9, 0.8))
     _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0], held_out=_held_out(0.8, 0.6))
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
-    _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="cube")
+    _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="-cube")
     bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
     assert "| 2 | 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
     # a goal-dims variant gets its own row, not mixed into the seeds of the other
-    cube_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal dims [19, 20, 21]) | play"))
+    cube_row = next(line for line in table.splitlines() if line.startswith("| near-cube (this repo goal dims [19, 20, 21]) | play"))
     assert "| 1 | 100 | 100 | 100 | 100 | 100 | **100** |" in cube_row
     assert "| gcbc (this repo) | noisy |" in table
     assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
@@ -68,7 +67,24 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | 0.70 |"], table
     assert "inverse model j = 8" in table
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
-    assert summary["near/play"]["overall_mean"] == 100 and summary["near/play"]["n_seeds"] == 1
-    all_dims = summary["near/play/goal_dims=all"]
+    assert summary["near-cube/play"]["overall_mean"] == 100 and summary["near-cube/play"]["n_seeds"] == 1
+    all_dims = summary["near/play"]
     assert all_dims["n_seeds"] == 2 and abs(all_dims["overall_mean"] - 56) < 1e-9
     assert (tmp_path / "learning_curve.png").exists()
+
+
+def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
+    _fake_run(tmp_path, "near", "noisy", 0, [50] * 5, goal_dims=[19, 20, 21])
+    _fake_run(tmp_path, "near", "noisy", 0, [90] * 5, goal_dims=[19, 20, 21], tag="-fp32")
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["near-fp32_noisy_seed0.json", "near_noisy_seed0.json"]
+    bench.write_report(tmp_path, "cpu-1h", bench.BUDGETS["cpu-1h"])
+    rows = [line for line in (tmp_path / "results.md").read_text().splitlines() if line.startswith("| near")]
+    assert len(rows) == 2 and any("**90**" in r for r in rows) and any("**50**" in r for r in rows)
+    assert all(r.endswith("| 01234567 |") for r in rows)
+
+
+def test_bf16_only_where_the_cpu_has_native_bf16():
+    assert not bench.native_bf16({"cpu_flags": ["avx2", "fma", "avx512f"]})
+    assert bench.native_bf16({"cpu_flags": ["avx2", "avx512_bf16"]}) and bench.native_bf16({"cpu_flags": ["amx_bf16"]})
+    info = bench.machine_info()
+    assert info["cores"] >= 1 and set(info["cpu_flags"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
