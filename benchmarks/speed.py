@@ -34,18 +34,69 @@ def build_policy(overrides: dict, device: str) -> NEaRPolicy:
     return policy
 
 
-def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str) -> dict:
+def autocast(device: str, use_amp: bool):
+    """bf16 autocast as lerobot-train (through Accelerate) and lerobot-eval apply it with --policy.use_amp."""
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=use_amp)
+
+
+def training_batch(policy: NEaRPolicy, batch_size: int, device: str) -> dict:
+    memory = policy.memory
+    valid = torch.nonzero(memory.steps_to_episode_end(torch.arange(len(memory))) >= policy.config.drop_n_last_frames)[:, 0]
+    index = valid[torch.randint(len(valid), (batch_size,))]
+    return {OBS_STATE: memory.states[index].to(device), ACTION: torch.rand(batch_size, 5, device=device) * 2 - 1, "index": index.to(device)}
+
+
+def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_amp: bool) -> float:
+    """FLOPs of one training step (forward, the refinement's second-order autograd, backward): every op
+    dispatched, counted with torch's FLOP formulas (matmuls, which dominate). FlopCounterMode itself cannot be
+    used: its module hooks break ``autograd.grad`` inside the step."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+    from torch.utils.flop_counter import flop_registry
+
+    class Counter(TorchDispatchMode):
+        total = 0
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if func._overloadpacket in flop_registry:
+                self.total += flop_registry[func._overloadpacket](*args, **(kwargs or {}), out_val=out)
+            return out
+
+    policy.train()
+    batch = training_batch(policy, batch_size, device)
+    with Counter() as counter:
+        with autocast(device, use_amp):
+            loss, _ = policy.forward(batch)
+        loss.backward()
+    policy.zero_grad()
+    return float(counter.total)
+
+
+def matmul_peak_gflops(device: str, dtype: torch.dtype, n: int = 1024, reps: int = 10) -> float:
+    """Achieved GFLOP/s of a large square matmul: the practical peak of this core (per torch thread count)."""
+    a, b = torch.randn(n, n, device=device, dtype=dtype), torch.randn(n, n, device=device, dtype=dtype)
+    a @ b
+    if device == "cuda":
+        torch.cuda.synchronize()
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    if device == "cuda":
+        torch.cuda.synchronize()
+    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
+
+
+def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False) -> dict:
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
     policy.train()
-    valid = torch.nonzero(policy.memory.steps_to_episode_end(torch.arange(len(policy.memory))) >= policy.config.drop_n_last_frames)[:, 0]
     times = []
     for i in range(warmup + steps):
-        index = valid[torch.randint(len(valid), (batch_size,))]
-        batch = {OBS_STATE: policy.memory.states[index].to(device), ACTION: torch.rand(batch_size, 5, device=device) * 2 - 1, "index": index.to(device)}
+        batch = training_batch(policy, batch_size, device)
         if device == "cuda":
             torch.cuda.synchronize()
         t = time.perf_counter()
-        loss, _ = policy.forward(batch)
+        with autocast(device, use_amp):
+            loss, _ = policy.forward(batch)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
@@ -62,12 +113,12 @@ def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, 
     return out
 
 
-def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str) -> dict:
+def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, use_amp: bool = False) -> dict:
     policy.eval()
     policy.reset()
     obs = {OBS_STATE: torch.randn(n_envs, 28, device=device), OBS_GOAL: torch.randn(n_envs, 28, device=device)}
     plan_times, step_times = [], []
-    with torch.inference_mode():
+    with torch.inference_mode(), autocast(device, use_amp):
         for _ in range(env_steps):
             replans = len(policy.plan_log)
             t = time.perf_counter()
@@ -96,6 +147,8 @@ def main():
     p.add_argument("--env_steps", type=int, default=80)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    p.add_argument("--use_amp", action="store_true", help="bf16 autocast (pays off only with native bf16: avx512_bf16/amx)")
+    p.add_argument("--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak")
     args, rest = p.parse_known_args()
     overrides = {}
     for item in rest:  # --policy.<field>=<json value>
@@ -105,9 +158,15 @@ def main():
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     policy = build_policy(overrides, args.device)
-    result = {"device": args.device, "torch_threads": torch.get_num_threads(), "overrides": overrides}
-    result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device))
-    result.update(time_planning(policy, args.env_steps, 1, args.device))
+    result = {"device": args.device, "torch_threads": torch.get_num_threads(), "use_amp": args.use_amp, "overrides": overrides}
+    result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))
+    result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
+    if args.flops:
+        flops = count_training_flops(policy, args.batch_size, args.device, args.use_amp)
+        peak = matmul_peak_gflops(args.device, torch.bfloat16 if args.use_amp else torch.float32)
+        achieved = flops / result["train_s_per_step"] / 1e9
+        result.update(train_gflop_per_step=flops / 1e9, train_gflops_achieved=achieved, matmul_peak_gflops=peak,
+                      fraction_of_peak=achieved / peak)  # fmt: skip
     print(json.dumps(result, indent=1))
 
 

@@ -238,7 +238,9 @@ class NEaRPolicy(PreTrainedPolicy):
         gap = cfg.state_stride - steps_since_plan % cfg.state_stride
         fraction = torch.full((state.shape[0],), gap / cfg.state_stride, device=state.device)
         inverse_dynamics = self._acting_modules()[1]
-        return inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
+        action = inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
+        # under bf16 autocast (--policy.use_amp) the MLP returns bf16, which LeRobot's rollout cannot .numpy()
+        return action.to(state.dtype)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

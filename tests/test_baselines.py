@@ -200,6 +200,8 @@ def test_training_steps_and_checkpoint(cfg_cls, tiny_dataset, tmp_path):
     a1, a2 = policy.select_action(pre(dict(obs))), loaded.select_action(pre(dict(obs)))
     assert a1.shape == (4, ACTION_DIM) and torch.allclose(a1, a2)
     assert post(a1).abs().max() <= 1.0 + 1e-5
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # lerobot-eval with --policy.use_amp=true; its rollout calls .numpy()
+        assert policy.select_action(pre(dict(obs))).dtype == torch.float32
     with pytest.raises(ValueError, match="observation.goal"):
         policy.select_action({OBS_STATE: torch.randn(2, STATE_DIM)})
     with pytest.raises(RuntimeError, match="make_policy"):

@@ -250,3 +250,15 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     assert saved == result["held_out"]
     for j, r2 in after["inverse_dynamics_r2_mean"].items():  # 2048 samples there, 512 here
         assert abs(saved["inverse_dynamics_r2_mean"][j] - r2) < 0.02
+
+
+def test_actions_stay_float32_under_bf16_autocast(trained):
+    """lerobot-eval runs select_action under torch.autocast with --policy.use_amp=true; its rollout calls
+    .numpy() on the action, which has no bfloat16."""
+    policy, pre, post, _ = trained
+    policy.reset()
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        actions = [policy.select_action(pre(_obs(i))) for i in range(3)]  # a plan, then follow steps
+        chunk = policy.predict_action_chunk(pre(_obs(5)))
+    assert all(a.dtype == torch.float32 for a in actions) and chunk.dtype == torch.float32
+    post(actions[-1]).numpy()

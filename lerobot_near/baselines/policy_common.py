@@ -63,7 +63,8 @@ class GoalConditionedActorMixin:
                 f"(got {sorted(batch)}); evaluate it on a goal-conditioned env such as --env.type=ogbench."
             )
         mean, _ = self.actor(batch[OBS_STATE], batch[OBS_GOAL])
-        return mean.clamp(-1.0, 1.0)
+        # under bf16 autocast (--policy.use_amp) the actor returns bf16, which LeRobot's rollout cannot .numpy()
+        return mean.clamp(-1.0, 1.0).to(batch[OBS_STATE].dtype)
 
     @staticmethod
     def _actor_logs(mean: Tensor, std: Tensor, action: Tensor, log_prob: Tensor) -> dict[str, float]:
