@@ -366,3 +366,53 @@ def test_cli_collect_then_convert(tmp_path, monkeypatch, capsys):
         convert_mod.main()
     assert exit_info.value.code == 1
     assert "already exists; pass --overwrite=true" in capsys.readouterr().err
+
+
+# ---- nothing lost, checked before the work ---------------------------------------------------------------
+
+
+def test_convert_overwrite_never_deletes_a_folder_that_is_not_a_dataset(tmp_path, datasets_collected):
+    user = tmp_path / "userdir"
+    (user / "sub").mkdir(parents=True)
+    (user / "notes.txt").write_text("x")
+    with pytest.raises(OutputExistsError, match="not a LeRobotDataset"):
+        convert_npz_to_lerobot(datasets_collected["play"]["train_path"], "local/p", user, val=False, overwrite=True)
+    assert (user / "notes.txt").read_text() == "x" and (user / "sub").is_dir()
+
+
+def _no_episodes_allowed(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("an episode was collected before the inputs were checked")
+
+    monkeypatch.setattr(collect_mod, "collect_episode", fail)
+
+
+def test_collect_checks_every_output_before_the_first_episode(tmp_path, monkeypatch, capsys):
+    root = tmp_path / "lr"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text("{}")
+    _no_episodes_allowed(monkeypatch)
+    argv = ["lerobot-near-collect", f"--save_path={tmp_path / 'c.npz'}", "--num_episodes=2", "--episode_length=15",
+            "--num_workers=0", "--convert=true", f"--root={root}"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit) as exit_info:
+        collect_mod.main()
+    assert exit_info.value.code == 1 and "already exists; pass --overwrite=true" in capsys.readouterr().err
+    assert not (tmp_path / "c.npz").exists()
+    (tmp_path / "taken.npz").mkdir()  # an npz path that is a folder is never replaced
+    with pytest.raises(OutputExistsError, match="is not a file"):
+        _collect(tmp_path, "play", name="taken", overwrite=True)
+    with pytest.raises(ValueError, match="num_val_episodes must be >= 0"):
+        CollectConfig(num_val_episodes=-1)
+
+
+def test_collect_train_only_with_zero_val_episodes(tmp_path, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "lr"
+    argv = ["lerobot-near-collect", f"--save_path={tmp_path / 'c.npz'}", "--num_episodes=2", "--num_val_episodes=0",
+            "--episode_length=15", "--num_workers=0", "--convert=true", "--repo_id=local/c", f"--root={root}"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", argv)
+    collect_mod.main()
+    assert len(LeRobotDataset("local/c", root=root)) == 30
+    assert not Path(f"{root}-val").exists() and not (tmp_path / "c-val.npz").exists()

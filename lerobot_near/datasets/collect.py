@@ -32,11 +32,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_near.datasets.atomic import atomic_outputs
+from lerobot_near.datasets.atomic import atomic_outputs, check_free, is_regular_file
 from lerobot_near.datasets.cli import run_cli
 from lerobot_near.datasets.npz_format import (
     ALL_KEYS,
-    DatasetFormatError,
     episode_bounds,
     save_npz,
     val_path_for,
@@ -90,6 +89,8 @@ class CollectConfig:
             raise ValueError(f"save_path must end with .npz, got {self.save_path!r}")
         if self.num_val_episodes is None:
             self.num_val_episodes = self.num_episodes // 10
+        if self.num_val_episodes < 0:
+            raise ValueError(f"num_val_episodes must be >= 0 (0: no val split), got {self.num_val_episodes}")
 
 
 # ---- one episode -------------------------------------------------------------------------------------
@@ -218,50 +219,59 @@ def dataset_summary(arrays: dict[str, np.ndarray], segments: list[int] | None = 
     return summary
 
 
-def collect_dataset(cfg: CollectConfig) -> dict:
-    """Collect train and val npz files for ``cfg``; return their paths, timing and ``dataset_summary``."""
+def npz_outputs(cfg: CollectConfig) -> list[Path]:
+    """The train npz and, unless --num_val_episodes=0, its '-val.npz' sibling."""
     train_path = Path(cfg.save_path).expanduser()
-    val_path = val_path_for(train_path)
+    return [train_path, val_path_for(train_path)] if cfg.num_val_episodes else [train_path]
+
+
+def collect_dataset(cfg: CollectConfig) -> dict:
+    """Collect train (and val) npz files for ``cfg``; return their paths, timing and ``dataset_summary``."""
+    outputs = npz_outputs(cfg)
+    for path in outputs:  # before the first episode, not after the last
+        check_free(path, cfg.overwrite, is_regular_file, "a file")
     jobs = [("train", i) for i in range(cfg.num_episodes)] + [("val", i) for i in range(cfg.num_val_episodes)]
-    with atomic_outputs([train_path, val_path], overwrite=cfg.overwrite) as (tmp_train, tmp_val):
+    with atomic_outputs(outputs, cfg.overwrite, is_regular_file, "a file") as tmps:
         start = time.perf_counter()
         results = _run_jobs(cfg, jobs)
         seconds = time.perf_counter() - start
         splits = {"train": results[: cfg.num_episodes], "val": results[cfg.num_episodes :]}
         summaries = {}
-        for split, tmp in (("train", tmp_train), ("val", tmp_val)):
-            if not splits[split]:
-                raise DatasetFormatError(f"no {split} episodes requested; set --num_val_episodes>=1")
+        for split, tmp in zip(("train", "val"), tmps):
             arrays = {key: np.concatenate([ep[key] for ep, _ in splits[split]]) for key in ALL_KEYS}
             save_npz(tmp, arrays)
             summaries[split] = dataset_summary(arrays, [seg for _, seg in splits[split]])
     report = {
-        "train_path": str(train_path),
-        "val_path": str(val_path),
+        "train_path": str(outputs[0]),
+        "val_path": str(outputs[1]) if len(outputs) > 1 else None,
         "seconds": seconds,
         "episodes_per_second": len(jobs) / seconds,
         "summary": summaries,
     }
-    logger.info("collected %d episodes in %.1f s -> %s, %s", len(jobs), seconds, train_path, val_path)
+    logger.info("collected %d episodes in %.1f s -> %s", len(jobs), seconds, ", ".join(map(str, outputs)))
     return report
 
 
 def _collect_cli(cfg: CollectConfig) -> None:
+    convert_cfg = None
+    if cfg.convert:
+        from lerobot_near.datasets.convert import ConvertConfig, check_outputs_free, convert_dataset, output_roots
+
+        convert_cfg = ConvertConfig(
+            npz_path=str(npz_outputs(cfg)[0]),
+            repo_id=cfg.repo_id,
+            root=cfg.root,
+            val=cfg.num_val_episodes > 0,
+            task=f"cube-single-{cfg.dataset_type}",
+            overwrite=cfg.overwrite,
+            push_to_hub=cfg.push_to_hub,
+        )
+        # the datasets' folders are checked before collecting, so a taken --root costs seconds, not the run
+        check_outputs_free(output_roots(convert_cfg.repo_id, convert_cfg.root, convert_cfg.val), cfg.overwrite)
     report = collect_dataset(cfg)
     print(json.dumps(report, indent=2))
-    if cfg.convert:
-        from lerobot_near.datasets.convert import ConvertConfig, convert_dataset
-
-        convert_dataset(
-            ConvertConfig(
-                npz_path=report["train_path"],
-                repo_id=cfg.repo_id,
-                root=cfg.root,
-                task=f"cube-single-{cfg.dataset_type}",
-                overwrite=cfg.overwrite,
-                push_to_hub=cfg.push_to_hub,
-            )
-        )
+    if convert_cfg is not None:
+        convert_dataset(convert_cfg)
 
 
 def main() -> None:

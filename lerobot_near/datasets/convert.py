@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_near.datasets.atomic import atomic_outputs, check_free
+from lerobot_near.datasets.atomic import atomic_outputs, check_free, is_lerobot_dataset
 from lerobot_near.datasets.cli import run_cli
 from lerobot_near.datasets.npz_format import (
     ACTION_DIM,
@@ -269,6 +269,23 @@ def _disk_bytes(root: Path) -> int:
     return sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
 
 
+DATASET_WHAT = "a LeRobotDataset (it has no meta/info.json)"
+
+
+def output_roots(repo_id: str, root: str | Path | None, val: bool) -> list[Path]:
+    """The train dataset's folder (``root``, default LeRobot's home / ``repo_id``) and, with ``val``, its
+    ``<root>-val`` sibling."""
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    train = Path(root).expanduser() if root is not None else HF_LEROBOT_HOME / repo_id
+    return [train, train.with_name(train.name + VAL_SUFFIX)] if val else [train]
+
+
+def check_outputs_free(roots: list[Path], overwrite: bool) -> None:
+    for root in roots:
+        check_free(root, overwrite, is_lerobot_dataset, DATASET_WHAT)
+
+
 def convert_npz_to_lerobot(
     npz_path: str | Path,
     repo_id: str,
@@ -285,22 +302,20 @@ def convert_npz_to_lerobot(
     Both inputs are read and validated before anything is written, and both outputs are committed
     together, so a failure leaves neither behind.
     """
-    from lerobot.utils.constants import HF_LEROBOT_HOME
-
-    root = Path(root).expanduser() if root is not None else HF_LEROBOT_HOME / repo_id
-    outputs = [(Path(npz_path), repo_id, root)]
+    roots = output_roots(repo_id, root, val)
+    outputs = [(Path(npz_path), repo_id, roots[0])]
     if val:
         val_npz = val_path_for(npz_path)
         if not val_npz.is_file():
             raise DatasetNotFoundError(
                 f"{val_npz}: val split not found (pass --val=false to convert only {npz_path})."
             )
-        outputs.append((val_npz, repo_id + VAL_SUFFIX, root.with_name(root.name + VAL_SUFFIX)))
-    for _, _, out_root in outputs:
-        check_free(out_root, overwrite)  # fail before the (slow) read
+        outputs.append((val_npz, repo_id + VAL_SUFFIX, roots[1]))
+    check_outputs_free(roots, overwrite)  # fail before the (slow) read
     loaded = [load_npz(path) for path, _, _ in outputs]
     report = {"datasets": []}
-    with atomic_outputs([out_root for _, _, out_root in outputs], overwrite=overwrite) as tmps:
+    out_roots = [out_root for _, _, out_root in outputs]
+    with atomic_outputs(out_roots, overwrite, is_lerobot_dataset, DATASET_WHAT) as tmps:
         for (path, rid, out_root), arrays, tmp in zip(outputs, loaded, tmps, strict=True):
             start = time.perf_counter()
             write_lerobot_dataset(arrays, tmp, rid, task, robot_type)
