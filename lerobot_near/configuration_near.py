@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
+from .errors import ConfigError
 from .memory_fed_config import MemoryFedPolicyConfig
 
 OBS_GOAL = "observation.goal"
@@ -122,33 +123,48 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         super().__post_init__()
         L, P = self.horizon, self.prefix_length
         if P < 1 or L < P + 2:
-            raise ValueError(
+            raise ConfigError(
                 f"NEaR needs horizon >= prefix_length + 2 (a prefix, a free token and a goal token); got "
                 f"horizon={L}, prefix_length={P}."
             )
         if self.state_stride < 1:
-            raise ValueError(f"state_stride must be >= 1, got {self.state_stride}.")
+            raise ConfigError(f"state_stride must be >= 1, got {self.state_stride}.")
         lo, hi = self.goal_index_bounds
         if not P + 1 <= lo <= hi <= L - 1:
-            raise ValueError(
+            raise ConfigError(
                 f"train_goal_index_range={self.train_goal_index_range} must lie in [{P + 1}, {L - 1}] "
                 f"(after the prefix and at least one free token)."
             )
         bad = [i for i in self.planning_goal_indices if not P + 1 <= i <= L - 1]
         if bad:
-            raise ValueError(f"candidate_goal_indices {bad} are outside [{P + 1}, {L - 1}].")
+            raise ConfigError(f"candidate_goal_indices {bad} are outside [{P + 1}, {L - 1}].")
         if self.energy_head not in ENERGY_HEADS:
-            raise ValueError(f"energy_head must be one of {ENERGY_HEADS}, got {self.energy_head!r}.")
+            raise ConfigError(f"energy_head must be one of {ENERGY_HEADS}, got {self.energy_head!r}.")
         if self.dim_model % self.n_heads:
-            raise ValueError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}.")
+            raise ConfigError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}.")
         if self.num_train_refine_steps < 1 or self.num_inference_refine_steps < 1:
-            raise ValueError("num_train_refine_steps and num_inference_refine_steps must be >= 1.")
+            raise ConfigError("num_train_refine_steps and num_inference_refine_steps must be >= 1.")
         if not 1 <= self.n_action_steps:
-            raise ValueError(f"n_action_steps must be >= 1, got {self.n_action_steps}.")
+            raise ConfigError(f"n_action_steps must be >= 1, got {self.n_action_steps}.")
         if not 0.0 <= self.pure_noise_prob <= 1.0:
-            raise ValueError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
+            raise ConfigError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
         if self.samples_per_candidate < 1:
-            raise ValueError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
+            raise ConfigError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
+        span = (L - P) * self.state_stride
+        if self.n_action_steps > span:
+            raise ConfigError(
+                f"n_action_steps={self.n_action_steps} is longer than the plan ({L - P} tokens x state_stride "
+                f"{self.state_stride} = {span} env steps), so the policy would act past its plan: use <= {span}."
+            )
+        if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
+            raise ConfigError(
+                f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
+                f"{self.refine_step_size} and {self.min_refine_step_size}."
+            )
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}.")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}.")
 
     # --- Derived -------------------------------------------------------------------------------------
     @property
@@ -196,6 +212,6 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         if self.goal_dims is not None:
             bad = [d for d in self.goal_dims if not 0 <= d < self.state_dim]
             if bad or not self.goal_dims:
-                raise ValueError(
+                raise ConfigError(
                     f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim})."
                 )

@@ -9,9 +9,11 @@ dynamics on the current state at every step (Eq. 13), so control stays closed-lo
 from __future__ import annotations
 
 import copy
+import logging
 import math
 from collections import deque
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from lerobot.policies import PreTrainedPolicy
@@ -24,6 +26,8 @@ from .inverse_dynamics import InverseDynamics
 from .planning import Plan, plan
 from .processor_near import state_normalizer
 from .state_memory import StateMemory
+
+logger = logging.getLogger(__name__)
 
 
 class NEaRPolicy(PreTrainedPolicy):
@@ -69,7 +73,30 @@ class NEaRPolicy(PreTrainedPolicy):
             self.memory = self._load_memory(dataset_meta, dataset_stats)
         self.reset()
 
+    def _check_episode_lengths(self, dataset_meta) -> None:
+        """Every training window spans ``drop_n_last_frames + 1`` frames of one episode: say which episodes
+        cannot hold one (LeRobot's sampler skips them, or fails with a generic message if none is left)."""
+        cfg, eps = self.config, dataset_meta.episodes
+        lengths = np.asarray(eps["dataset_to_index"]) - np.asarray(eps["dataset_from_index"])
+        need = cfg.drop_n_last_frames + 1
+        short = [int(i) for i, n in zip(eps["episode_index"], lengths, strict=True) if n < need]
+        if not short:
+            return
+        what = (
+            f"NEaR's window spans {need} frames ((horizon - prefix_length) x state_stride + 1 = "
+            f"({cfg.horizon} - {cfg.prefix_length}) x {cfg.state_stride} + 1), but episode(s) "
+            f"{short[:10]}{' ...' if len(short) > 10 else ''} of {dataset_meta.repo_id} are shorter"
+        )
+        fix = (
+            "lower --policy.horizon or --policy.state_stride, or collect longer episodes "
+            "(lerobot-near-collect --episode_length)"
+        )
+        if len(short) == len(lengths):
+            raise ValueError(f"{what} (all {len(lengths)}; the longest has {lengths.max()} frames): {fix}.")
+        logger.warning("%s: they are skipped in training (%d of %d); to use them, %s.", what, len(short), len(lengths), fix)
+
     def _load_memory(self, dataset_meta, dataset_stats) -> StateMemory:
+        self._check_episode_lengths(dataset_meta)
         memory = StateMemory.from_dataset_meta(dataset_meta)
         mode = self.config.normalization_mapping["STATE"]
         normalize = state_normalizer(dataset_stats, mode, self.config.state_std_floor)

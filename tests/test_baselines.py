@@ -11,15 +11,19 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-
 from lerobot.configs import PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 import lerobot_near.baselines  # noqa: F401  (registers gcbc / gciql)
 from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
 from lerobot_near.baselines.gciql.configuration_gciql import GCIQLConfig
-from lerobot_near.baselines.goal_relabeling import GoalMix, GoalRelabeler, goal_reward_and_mask
+from lerobot_near.baselines.goal_relabeling import (
+    GoalMix,
+    GoalRelabeler,
+    goal_reward_and_mask,
+)
 from lerobot_near.configuration_near import OBS_GOAL
+from lerobot_near.errors import ConfigError
 from lerobot_near.state_memory import StateMemory
 
 STATE_DIM, ACTION_DIM = 28, 5
@@ -86,9 +90,9 @@ def test_config_defaults_follow_ogbench():
     assert GCIQLConfig().resolve_alpha("local/cube-single-play-v0") == 1.0
     assert GCIQLConfig().resolve_alpha("/data/cube-single-noisy-v0") == 0.03
     assert GCIQLConfig(alpha=0.3).resolve_alpha("local/other") == 0.3
-    with pytest.raises(ValueError, match="--policy.alpha"):
+    with pytest.raises(ConfigError, match="--policy.alpha"):
         GCIQLConfig().resolve_alpha("local/other")
-    with pytest.raises(ValueError, match="sum to 1"):
+    with pytest.raises(ConfigError, match="sum to 1"):
         GCIQLConfig(value_p_curgoal=0.5)
     assert PreTrainedConfig.get_choice_class("gcbc") is GCBCConfig
 

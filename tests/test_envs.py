@@ -17,10 +17,14 @@ from lerobot.envs.utils import env_to_policy_features, preprocess_observation
 from lerobot.policies.act.configuration_act import ACTConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
-from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+from lerobot.processor.converters import (
+    policy_action_to_transition,
+    transition_to_policy_action,
+)
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
 from lerobot_near.envs import OGBenchEnvConfig, make_ogbench_env, resolve_task
+from lerobot_near.errors import ConfigError
 
 CENTER = np.array([0.425, 0.0, 0.0])  # OGBench's xyz_center; positions in the observation are (p - c) * 10
 JITTER = 0.01 * np.sqrt(2) + 1e-4  # OGBench jitters the cube start by U(-0.01, 0.01) m in x and y
@@ -145,7 +149,7 @@ def test_names_map_to_their_env(name, env_id, suite):
     ],
 )
 def test_unknown_name_fails_listing_supported(name, hint):
-    with pytest.raises(ValueError, match="Supported env names") as err:
+    with pytest.raises(ConfigError, match="Supported env names") as err:
         OGBenchEnvConfig(task=name)
     message = str(err.value)
     assert repr(name) in message and hint in message
@@ -166,7 +170,7 @@ def test_config_features_follow_ogbench():
     assert shapes == {"action": (5,), "observation.state": (28,), "observation.goal": (28,)}
     assert OGBenchEnvConfig(task_ids=[2, 4]).selected_task_ids == [2, 4]
     for bad in ([0], [6], []):
-        with pytest.raises(ValueError, match="task_ids"):
+        with pytest.raises(ConfigError, match="task_ids"):
             OGBenchEnvConfig(task_ids=bad)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ import torch
 from conftest import make_tiny_policy, tiny_config, train
 
 from lerobot_near.energy import boundary_mask
+from lerobot_near.errors import ConfigError
 from lerobot_near.modeling_near import NEaRPolicy
 from lerobot_near.processor_near import state_normalizer
 from lerobot_near.state_memory import StateMemory
@@ -159,13 +161,40 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
         policy.forward({"observation.state": torch.zeros(2, 28), "action": torch.zeros(2, 5), "index": torch.zeros(2)})
 
 
-def test_config_rejects_bad_knobs():
-    with pytest.raises(ValueError, match="horizon >= prefix_length"):
-        tiny_config(horizon=2)
-    with pytest.raises(ValueError, match="candidate_goal_indices"):
-        tiny_config(candidate_goal_indices=[0, 3])
-    with pytest.raises(ValueError, match="energy_head"):
-        tiny_config(energy_head="mlp")
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(horizon=2), "horizon >= prefix_length"),
+        (dict(candidate_goal_indices=[0, 3]), "candidate_goal_indices"),
+        (dict(energy_head="mlp"), "energy_head"),
+        (dict(refine_step_size=0.0), "refine_step_size and min_refine_step_size must be > 0"),
+        (dict(min_refine_step_size=-1.0), "must be > 0"),
+        (dict(ema_decay=1.0), r"ema_decay must be in \[0, 1\)"),
+        (dict(dropout=1.0), r"dropout must be in \[0, 1\)"),
+        (dict(n_action_steps=500), "longer than the plan"),  # tiny: 5 tokens x stride 2 = 10 env steps
+        (dict(n_heads=3), "divisible by n_heads"),
+        (dict(train_goal_index_range=(4, 2)), "train_goal_index_range"),
+    ],
+)
+def test_config_rejects_bad_knobs(bad, message):
+    with pytest.raises(ConfigError, match=message):
+        tiny_config(**bad)
+    assert not issubclass(ConfigError, ValueError)  # draccus would swallow its message (lerobot_near/errors.py)
+
+
+def test_lerobot_cli_shows_why_a_config_is_rejected(tmp_path):
+    """LeRobot's own commands end with the plugin's reason, not draccus's "Couldn't instantiate"."""
+    bin_dir = Path(sys.executable).parent
+    runs = {
+        "NEaR needs horizon >= prefix_length + 2": [str(bin_dir / "lerobot-train"), "--policy.type=near",
+                                                    "--policy.horizon=1", "--dataset.repo_id=x/y"],
+        "task_ids [9] must be a non-empty subset": [str(bin_dir / "lerobot-eval"), "--policy.type=near",
+                                                    "--env.type=ogbench", "--env.task_ids=[9]"],
+    }  # fmt: skip
+    for reason, cmd in runs.items():
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+        assert proc.returncode != 0
+        assert reason in "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-3:]), proc.stderr[-2000:]
 
 
 def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tuning(trained, tiny_dataset, tmp_path):
@@ -262,3 +291,13 @@ def test_actions_stay_float32_under_bf16_autocast(trained):
         chunk = policy.predict_action_chunk(pre(_obs(5)))
     assert all(a.dtype == torch.float32 for a in actions) and chunk.dtype == torch.float32
     post(actions[-1]).numpy()
+
+
+def test_episodes_shorter_than_the_window_are_named_at_training_start(tiny_dataset, caplog):
+    ds, _ = tiny_dataset  # 120-frame episodes
+    with pytest.raises(ValueError, match=r"spans 121 frames.*all 8.*longest has 120 frames.*--policy.horizon"):
+        make_tiny_policy(ds, horizon=16, state_stride=8, n_action_steps=8)
+    # a window that fits every episode: nothing said
+    with caplog.at_level("WARNING"):
+        make_tiny_policy(ds, horizon=16, state_stride=7, n_action_steps=7)  # 15 x 7 + 1 = 106 frames
+    assert "shorter" not in caplog.text

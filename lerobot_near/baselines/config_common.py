@@ -13,6 +13,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
 from lerobot_near.baselines.goal_relabeling import GoalMix
+from lerobot_near.errors import ConfigError
 from lerobot_near.memory_fed_config import MemoryFedPolicyConfig
 
 
@@ -59,9 +60,9 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         super().__post_init__()
         self.actor_goal_mix  # noqa: B018  (validates the probabilities)
         if not 0.0 <= self.discount < 1.0:
-            raise ValueError(f"discount must be in [0, 1), got {self.discount}.")
+            raise ConfigError(f"discount must be in [0, 1), got {self.discount}.")
         if not self.actor_hidden_dims:
-            raise ValueError("actor_hidden_dims must name at least one hidden layer.")
+            raise ConfigError("actor_hidden_dims must name at least one hidden layer.")
 
     # --- Derived -------------------------------------------------------------------------------------------
     @property

@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from lerobot.configs import NormalizationMode
 
+from lerobot_near.errors import ConfigError
 from lerobot_near.processor_near import state_normalizer
 from lerobot_near.state_memory import StateMemory
 
@@ -39,7 +40,7 @@ class GoalMix:
     def __post_init__(self):
         probs = (self.p_curgoal, self.p_trajgoal, self.p_randomgoal)
         if min(probs) < 0 or not math.isclose(sum(probs), 1.0, abs_tol=1e-6):
-            raise ValueError(
+            raise ConfigError(
                 f"goal probabilities (current, future, random) = {probs} must be >= 0 and sum to 1."
             )
 

@@ -20,6 +20,7 @@ from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_near.configuration_near import OBS_GOAL
+from lerobot_near.errors import ConfigError
 
 from .names import resolve_task
 from .ogbench import GYM_ID, OGBenchSpec, describe, make_ogbench_env
@@ -50,11 +51,11 @@ class OGBenchEnvConfig(EnvConfig):
         if self.task_ids is not None:
             bad = [t for t in self.task_ids if t not in spec.task_ids]
             if bad or not self.task_ids:
-                raise ValueError(f"task_ids {self.task_ids} must be a non-empty subset of {spec.task_ids}.")
+                raise ConfigError(f"task_ids {self.task_ids} must be a non-empty subset of {spec.task_ids}.")
         if self.episode_length is not None and self.episode_length < 1:
-            raise ValueError(f"episode_length must be positive, got {self.episode_length}.")
+            raise ConfigError(f"episode_length must be positive, got {self.episode_length}.")
         if self.fps <= 0:
-            raise ValueError(f"fps must be positive, got {self.fps}.")
+            raise ConfigError(f"fps must be positive, got {self.fps}.")
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(spec.obs_dim,)),

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lerobot_near.errors import ConfigError
+
 DATASET_TYPES = ("play", "noisy")  # the dataset kinds OGBench publishes for its manipulation envs
 _ORACLE_REP = "oraclerep"
 
@@ -52,7 +54,7 @@ def supported_env_ids() -> list[str]:
 def resolve_task(name: str) -> OGBenchTask:
     """Map an env or dataset name to its env, the way `ogbench.make_env_and_datasets` does.
 
-    Raises ValueError naming the supported envs when `name` is none of them.
+    Raises ConfigError naming the supported envs when `name` is none of them.
     """
     supported = supported_env_ids()
     words = name.split("-")
@@ -65,7 +67,7 @@ def resolve_task(name: str) -> OGBenchTask:
     else:
         env_id = None
     if env_id not in supported:
-        raise ValueError(_unknown_message(name, supported))
+        raise ConfigError(_unknown_message(name, supported))
     stem, version = env_id.rsplit("-", 1)
     words = [stem, DATASET_TYPES[0]] + ([_ORACLE_REP] if oracle_rep else []) + [version]
     return OGBenchTask(env_id=env_id, make_name="-".join(words), oracle_rep=oracle_rep)

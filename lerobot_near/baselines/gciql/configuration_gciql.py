@@ -44,6 +44,7 @@ from lerobot.configs import PreTrainedConfig
 
 from lerobot_near.baselines.config_common import GoalConditionedBaselineConfig
 from lerobot_near.baselines.goal_relabeling import GoalMix
+from lerobot_near.errors import ConfigError
 
 ACTOR_LOSSES = ("ddpgbc", "awr")
 # impls/hyperparameters.sh, cube-single lines: --agent.alpha per dataset type.
@@ -85,15 +86,15 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
         super().__post_init__()
         self.value_goal_mix  # noqa: B018  (validates the probabilities)
         if self.actor_loss not in ACTOR_LOSSES:
-            raise ValueError(f"actor_loss must be one of {ACTOR_LOSSES}, got {self.actor_loss!r}.")
+            raise ConfigError(f"actor_loss must be one of {ACTOR_LOSSES}, got {self.actor_loss!r}.")
         if not 0.0 < self.expectile < 1.0:
-            raise ValueError(f"expectile must be in (0, 1), got {self.expectile}.")
+            raise ConfigError(f"expectile must be in (0, 1), got {self.expectile}.")
         if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {self.tau}.")
+            raise ConfigError(f"tau must be in (0, 1], got {self.tau}.")
         if self.alpha is not None and self.alpha < 0:
-            raise ValueError(f"alpha must be >= 0, got {self.alpha}.")
+            raise ConfigError(f"alpha must be >= 0, got {self.alpha}.")
         if not self.value_hidden_dims:
-            raise ValueError("value_hidden_dims must name at least one hidden layer.")
+            raise ConfigError("value_hidden_dims must name at least one hidden layer.")
 
     @property
     def value_goal_mix(self) -> GoalMix:
@@ -105,7 +106,7 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
             name = dataset_name.lower()
             hits = [kind for kind in ALPHA_BY_DATASET if kind in name]
             if len(hits) != 1:
-                raise ValueError(
+                raise ConfigError(
                     f"gciql cannot tell OGBench's alpha from the dataset name {dataset_name!r} (it should name "
                     f"exactly one of {sorted(ALPHA_BY_DATASET)}): pass --policy.alpha explicitly "
                     f"(OGBench cube-single: {ALPHA_BY_DATASET})."
