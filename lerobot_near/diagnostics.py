@@ -16,14 +16,16 @@ draw, and the chosen t_g, at every replanning call). It writes ``episodes.json``
 from __future__ import annotations
 
 import json
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from lerobot_near.checkpoints import load_policy
 from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.datasets.cli import run_cli
+from lerobot_near.errors import ConfigError
 
 EPISODES_FILE = "episodes.json"
 HELD_OUT_FILE = "held_out.json"
@@ -65,8 +67,8 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     from lerobot_near.modeling_near import NEaRPolicy
 
     if not cfg.policy_path:
-        raise ValueError("--policy_path is required: a NEaR checkpoint folder (…/pretrained_model) or a hub repo id.")
-    policy = NEaRPolicy.from_pretrained(cfg.policy_path)
+        raise ConfigError("--policy_path is required: a NEaR checkpoint folder (…/pretrained_model) or a hub repo id.")
+    policy = load_policy(NEaRPolicy, cfg.policy_path)
     policy.config.device = cfg.device
     policy.to(cfg.device).eval()
     if cfg.samples_per_candidate is not None:
@@ -222,12 +224,13 @@ def plot_chosen_goal_index(result: dict, path: Path, n_episodes: int = 3) -> Non
 
 
 def main():
-    import draccus
     from lerobot.utils.import_utils import register_third_party_plugins
 
-    logging.basicConfig(level=logging.INFO)
     register_third_party_plugins()
-    cfg = draccus.parse(DiagnoseConfig)
+    run_cli(DiagnoseConfig, _diagnose_cli)
+
+
+def _diagnose_cli(cfg: DiagnoseConfig) -> None:
     result = run_diagnostics(cfg)
     if result.get("held_out"):
         print(f"held-out errors: {json.dumps(result['held_out'])}")

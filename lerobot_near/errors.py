@@ -9,3 +9,7 @@ output (``PreTrainedConfig: NEaR needs horizon >= ...``).
 
 class ConfigError(Exception):
     """A config field has a value the policy or env cannot work with; the message names the fix."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint folder cannot give the policy its config describes; the message names the file."""

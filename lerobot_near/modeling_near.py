@@ -20,6 +20,7 @@ from lerobot.policies import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
+from .checkpoints import StrictWeightsLoading
 from .configuration_near import OBS_GOAL, NEaRConfig
 from .energy import TrajectoryEnergy, boundary_mask, refine
 from .inverse_dynamics import InverseDynamics
@@ -30,7 +31,7 @@ from .state_memory import StateMemory
 logger = logging.getLogger(__name__)
 
 
-class NEaRPolicy(PreTrainedPolicy):
+class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     config_class = NEaRConfig
     name = "near"
 

@@ -301,3 +301,46 @@ def test_episodes_shorter_than_the_window_are_named_at_training_start(tiny_datas
     with caplog.at_level("WARNING"):
         make_tiny_policy(ds, horizon=16, state_stride=7, n_action_steps=7)  # 15 x 7 + 1 = 106 frames
     assert "shorter" not in caplog.text
+
+
+def test_weights_that_do_not_match_the_config_never_load_silently(trained, tmp_path):
+    from lerobot_near.errors import CheckpointError
+
+    policy, *_ = trained
+    policy.save_pretrained(tmp_path / "near")
+    other = make_tiny_policy_like(policy, dim_model=16, n_heads=2)  # another architecture's weights
+    other.save_pretrained(tmp_path / "other")
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    (mixed / "config.json").write_text((tmp_path / "near" / "config.json").read_text())
+    (mixed / "model.safetensors").write_bytes((tmp_path / "other" / "model.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match=r"mixed/model.safetensors does not fit the near policy"):
+        NEaRPolicy.from_pretrained(mixed)
+    # weights of a policy without EMA in a folder whose config says use_ema: missing keys, named
+    no_ema = make_tiny_policy_like(policy, use_ema=False)
+    no_ema.save_pretrained(tmp_path / "no_ema")
+    (mixed / "model.safetensors").write_bytes((tmp_path / "no_ema" / "model.safetensors").read_bytes())
+    with pytest.raises(CheckpointError, match=r"missing keys: ema\."):
+        NEaRPolicy.from_pretrained(mixed)
+    data = (tmp_path / "near" / "model.safetensors").read_bytes()
+    (mixed / "model.safetensors").write_bytes(data[: len(data) // 2])  # a truncated download
+    with pytest.raises(CheckpointError, match=r"model.safetensors cannot be read.*damaged or incomplete"):
+        NEaRPolicy.from_pretrained(mixed)
+
+
+def make_tiny_policy_like(policy, **overrides) -> NEaRPolicy:
+    cfg = tiny_config(**overrides)
+    cfg.input_features, cfg.output_features = policy.config.input_features, policy.config.output_features
+    return NEaRPolicy(cfg)
+
+
+def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, capsys):
+    from lerobot_near import diagnostics
+
+    for bad in (str(tmp_path / "missing"), "nobody/no-such-repo"):
+        monkeypatch.setattr(sys, "argv", ["lerobot-near-diagnose", f"--policy_path={bad}", "--n_episodes=0"])
+        with pytest.raises(SystemExit) as exit_info:
+            diagnostics.main()
+        err = capsys.readouterr().err.strip()
+        assert exit_info.value.code == 1 and len(err.splitlines()) == 1, err
+        assert err.startswith("error: cannot load a near checkpoint from") and "pretrained_model folder" in err

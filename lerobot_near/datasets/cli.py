@@ -6,9 +6,10 @@ import sys
 from collections.abc import Callable
 
 from lerobot_near.datasets.npz_format import DatasetFormatError
+from lerobot_near.errors import CheckpointError, ConfigError
 
-# FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError.
-EXPECTED_ERRORS = (DatasetFormatError, FileNotFoundError, FileExistsError)
+# FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError and OutputLockedError.
+EXPECTED_ERRORS = (DatasetFormatError, FileNotFoundError, FileExistsError, CheckpointError, ConfigError)
 
 
 def run_cli(config_class: type, fn: Callable) -> None:

@@ -14,9 +14,10 @@ from torch import Tensor
 from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
 from lerobot_near.baselines.networks import GaussianActor, gaussian_log_prob
 from lerobot_near.baselines.policy_common import GoalConditionedActorMixin
+from lerobot_near.checkpoints import StrictWeightsLoading
 
 
-class GCBCPolicy(GoalConditionedActorMixin, PreTrainedPolicy):
+class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPolicy):
     config_class = GCBCConfig
     name = "gcbc"
 

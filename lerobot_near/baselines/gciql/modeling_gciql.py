@@ -19,12 +19,13 @@ from lerobot_near.baselines.gciql.configuration_gciql import GCIQLConfig
 from lerobot_near.baselines.goal_relabeling import goal_reward_and_mask
 from lerobot_near.baselines.networks import GaussianActor, GCValue, gaussian_log_prob
 from lerobot_near.baselines.policy_common import GoalConditionedActorMixin
+from lerobot_near.checkpoints import StrictWeightsLoading
 
 NUM_CRITICS = 2  # OGBench's ensemble size: the min of two critics curbs over-estimation
 AWR_MAX_WEIGHT = 100.0  # OGBench clips exp(alpha * advantage) here
 
 
-class GCIQLPolicy(GoalConditionedActorMixin, PreTrainedPolicy):
+class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPolicy):
     config_class = GCIQLConfig
     name = "gciql"
 
