@@ -1,0 +1,222 @@
+"""``lerobot-near-release``: turn a trained NEaR checkpoint into a small release folder, and upload one.
+
+A release folder has exactly the files LeRobot's ``push_to_hub`` uploads (``config.json``,
+``model.safetensors``, the processor files, ``train_config.json`` and a model card ``README.md``), so it
+loads with ``--policy.path=<folder>`` or, once uploaded, ``--policy.path=<org>/<name>``. Only what inference
+needs is kept: with EMA on, the averaged weights become the policy's weights (``use_ema`` off), which halves
+the file. The card carries the measured success per task, the data, the budget, the revision and the command
+that reproduces it, read from the benchmark's result file.
+
+    lerobot-near-release --policy_path=<run>/checkpoints/last/pretrained_model \\
+        --result_path=benchmarks/reports/cpu-1h/runs/near_play_seed0.json --output_dir=pretrained/near-cube-single-play
+    lerobot-near-release --output_dir=pretrained/near-cube-single-play --push_to_hub=true --repo_id=<org>/near-cube-single-play
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from lerobot_near.checkpoints import load_policy
+from lerobot_near.datasets.atomic import atomic_outputs, check_free, write_text_atomic
+from lerobot_near.datasets.cli import run_cli
+from lerobot_near.errors import ConfigError
+
+MODEL_CARD = "README.md"
+TRAIN_CONFIG = "train_config.json"
+
+
+@dataclass
+class ReleaseConfig:
+    # The trained checkpoint (…/checkpoints/last/pretrained_model) to turn into a release folder.
+    policy_path: str | None = None
+    # The benchmark's result file for that run (benchmarks/reports/<budget>/runs/<run>.json), for the card.
+    result_path: str | None = None
+    # The release folder to write (or, with only --push_to_hub, to upload).
+    output_dir: str = "pretrained/near-cube-single-play"
+    # Replace an existing release folder (only one this tool wrote: it has a config.json and a model card).
+    overwrite: bool = False
+    # Also write the release's golden outputs here (the actions at fixed observations and seed), the fixture
+    # of the test that keeps shipped checkpoints working: tests/golden/<release name>.json.
+    golden_path: str | None = None
+    # Upload output_dir to the hub as repo_id, in one commit.
+    push_to_hub: bool = False
+    repo_id: str | None = None
+    private: bool = False
+
+    def __post_init__(self):
+        if self.policy_path is None and not self.push_to_hub:
+            raise ConfigError("nothing to do: give --policy_path to build a release, and/or --push_to_hub=true.")
+        if self.push_to_hub and not self.repo_id:
+            raise ConfigError("--push_to_hub=true needs --repo_id=<org>/<name>.")
+
+
+def is_release_folder(path: Path) -> bool:
+    return (path / "config.json").is_file() and (path / MODEL_CARD).is_file()
+
+
+def inference_only(policy):
+    """The same policy acting with the same weights (the EMA ones when EMA is on), without the EMA copy."""
+    from lerobot_near.modeling_near import NEaRPolicy
+
+    if not policy.config.use_ema:
+        return policy
+    energy, inverse_dynamics = policy._acting_modules()
+    policy.energy.load_state_dict(energy.state_dict())
+    policy.inverse_dynamics.load_state_dict(inverse_dynamics.state_dict())
+    policy.config.use_ema = False
+    slim = NEaRPolicy(policy.config)
+    state = {k: v for k, v in policy.state_dict().items() if not k.startswith("ema")}
+    slim.load_state_dict(state, strict=True)
+    return slim.eval()
+
+
+def build_release(cfg: ReleaseConfig) -> Path:
+    from lerobot_near.modeling_near import NEaRPolicy
+
+    src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
+    check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
+    result = json.loads(Path(cfg.result_path).read_text()) if cfg.result_path else None
+    policy = inference_only(load_policy(NEaRPolicy, str(src)))
+    policy.config.device = "cpu"
+    policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
+    with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
+        tmp.mkdir()
+        policy.save_pretrained(tmp)
+        for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
+            if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
+                shutil.copy(f, tmp / f.name)
+        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name))
+    if cfg.golden_path:
+        write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
+    return dest
+
+
+def golden_observations() -> list[dict]:
+    """OGBench cube-single's reset state and goal of each of its five tasks (seed 0)."""
+    import ogbench
+
+    env = ogbench.make_env_and_datasets("cube-single-play-v0", env_only=True)
+    obs = []
+    for task_id in range(1, 6):
+        ob, info = env.reset(seed=0, options=dict(task_id=task_id))
+        obs.append({"task_id": task_id, "state": ob.astype("float32").tolist(), "goal": info["goal"].astype("float32").tolist()})
+    env.close()
+    return obs
+
+
+def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int = 0) -> list[list[list[float]]]:
+    """The first ``steps`` actions from each observation (held fixed), planning with a seeded RNG."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_near.modeling_near import NEaRPolicy
+
+    policy = load_policy(NEaRPolicy, str(folder))
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
+    out = []
+    for ob in observations:
+        batch = {"observation.state": torch.tensor([ob["state"]]), "observation.goal": torch.tensor([ob["goal"]])}
+        policy.reset()
+        torch.manual_seed(seed)
+        with torch.inference_mode():
+            out.append([post(policy.select_action(pre(dict(batch))))[0].tolist() for _ in range(steps)])
+    return out
+
+
+def golden_actions(folder: Path) -> dict:
+    observations = golden_observations()
+    return {"seed": 0, "observations": observations, "actions": actions_at(folder, observations)}
+
+
+def model_card(config, result: dict | None, name: str) -> str:
+    dataset = (result or {}).get("dataset", "play" if "play" in name else "noisy")
+    lines = [
+        "---",
+        "library_name: lerobot",
+        "pipeline_tag: robotics",
+        "license: apache-2.0",
+        "tags: [lerobot, robotics, near, energy-based-model, ogbench, cube-single]",
+        "---",
+        "",
+        f"# {name}: NEaR on OGBench cube-single-{dataset}",
+        "",
+        "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal transformer "
+        "energy over strided state windows, planning by gradient refinement from noise toward the goal with the "
+        "lowest-energy goal index winning, and an inverse-dynamics model that acts.",
+        "",
+        "```bash",
+        "pip install lerobot_policy_near   # or: pip install -e . in a clone",
+        f"lerobot-eval --policy.path=<this repo id or folder> --env.type=ogbench --env.task=cube-single-v0 "
+        "--eval.n_episodes=50 --eval.batch_size=1 --output_dir=outputs/eval",
+        "```",
+        "",
+        f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, horizon {config.horizon}, "
+        f"stride {config.state_stride}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
+        f"{config.n_action_steps} steps; weights: the training run's EMA average.",
+    ]
+    if result:
+        final = result["final"]
+        machine = result.get("machine", {})
+        wall = result.get("train_wall_s")
+        tasks = " | ".join(f"{final['per_task'][str(t)]:.0f}" for t in range(1, 6))
+        lines += [
+            "",
+            f"## Success (OGBench protocol, {final.get('episodes_per_task', '?')} episodes per task)",
+            "",
+            "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
+            "|---|---|---|---|---|---|",
+            f"| {tasks} | **{final['overall']:.0f}** |",
+            "",
+            "## Training",
+            "",
+            f"- Data: cube-single-{dataset}, collected offline with OGBench's scripted oracles and protocol "
+            "(`lerobot-near-collect`, 1000 train episodes of 1001 steps).",
+            f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
+            + (f", {wall / 60:.0f} min of training" if wall else "")
+            + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
+            f"{result.get('threads') or 'default'} torch thread(s), bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
+            f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}.",
+            f"- Reproduce: `python benchmarks/run_benchmark.py --budget={result.get('budget', 'cpu-1h')} "
+            f"--datasets={dataset} --methods=near --seeds={result['seed']}`",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def push_release(folder: Path, repo_id: str, private: bool = False) -> str:
+    """Upload a release folder as it is, in one commit, through the hub calls LeRobot's push_to_hub makes
+    (create_repo, then upload_folder); the folder is loaded strictly first, so a broken one never goes up."""
+    from huggingface_hub import HfApi
+
+    from lerobot_near.modeling_near import NEaRPolicy
+
+    if not is_release_folder(folder):
+        raise FileNotFoundError(f"{folder} is not a release folder (config.json and README.md): build it first.")
+    load_policy(NEaRPolicy, str(folder))
+    api = HfApi()
+    repo_id = api.create_repo(repo_id=repo_id, private=private, exist_ok=True).repo_id
+    api.upload_folder(repo_id=repo_id, folder_path=folder, repo_type="model", commit_message="Upload NEaR release")
+    return repo_id
+
+
+def _release_cli(cfg: ReleaseConfig) -> None:
+    if cfg.policy_path is not None:
+        dest = build_release(cfg)
+        size = sum(f.stat().st_size for f in dest.iterdir()) / 2**20
+        print(f"release written: {dest} ({size:.1f} MB)")
+    if cfg.push_to_hub:
+        print(f"uploaded: {push_release(Path(cfg.output_dir), cfg.repo_id, cfg.private)}")
+
+
+def main() -> None:
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    run_cli(ReleaseConfig, _release_cli)
+
+
+if __name__ == "__main__":
+    main()

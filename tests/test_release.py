@@ -1,0 +1,102 @@
+"""lerobot-near-release: a trained checkpoint becomes a small release folder that acts exactly like the
+checkpoint's EMA weights, carries a model card, refuses to replace foreign folders, and uploads as it is."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+from conftest import make_tiny_policy, train
+
+from lerobot_near import release
+from lerobot_near.datasets.atomic import OutputExistsError
+from lerobot_near.modeling_near import NEaRPolicy
+
+RELEASE_FILES = {
+    "README.md", "config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
+    "policy_preprocessor_step_4_normalizer_processor.safetensors",
+    "policy_preprocessor_step_5_near_goal_normalizer.safetensors", "policy_postprocessor.json",
+    "policy_postprocessor_step_0_unnormalizer_processor.safetensors",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tiny_dataset, tmp_path_factory):
+    """A trained tiny NEaR saved as lerobot-train saves it (policy, processors, train config)."""
+    ds, _ = tiny_dataset
+    policy, pre, post = make_tiny_policy(ds)
+    train(policy, pre, ds, steps=30)
+    folder = tmp_path_factory.mktemp("ckpt") / "pretrained_model"
+    policy.save_pretrained(folder)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    (folder / "train_config.json").write_text(json.dumps({"steps": 30}))
+    return folder
+
+
+RESULT = {
+    "method": "near", "dataset": "play", "seed": 0, "steps": 30, "batch_size": 64, "budget": "cpu-1h",
+    "final": {"episodes_per_task": 50, "per_task": {"1": 96.0, "2": 90.0, "3": 88.0, "4": 70.0, "5": 62.0}, "overall": 81.2},
+    "machine": {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "avx512_bf16"]}, "threads": 1, "use_amp": True,
+    "train_wall_s": 3600.0, "revision": "0123abcd",
+}  # fmt: skip
+
+
+def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint, tmp_path):
+    result_path = tmp_path / "result.json"
+    result_path.write_text(json.dumps(RESULT))
+    dest = tmp_path / "near-cube-single-play"
+    golden = tmp_path / "golden.json"
+    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), result_path=str(result_path),
+                                                output_dir=str(dest), golden_path=str(golden)))  # fmt: skip
+    assert {f.name for f in dest.iterdir()} == RELEASE_FILES
+    config = json.loads((dest / "config.json").read_text())
+    assert config["use_ema"] is False and config["use_amp"] is False
+    assert not any(k.startswith("ema") for k in NEaRPolicy.from_pretrained(dest).state_dict())
+    assert (dest / "model.safetensors").stat().st_size < 0.6 * (checkpoint / "model.safetensors").stat().st_size
+    # same actions as the checkpoint (which acts with its EMA weights), at the same observations and seed
+    fixture = json.loads(golden.read_text())
+    assert len(fixture["observations"]) == 5 and fixture["seed"] == 0
+    expected = release.actions_at(checkpoint, fixture["observations"])
+    assert torch.allclose(torch.tensor(fixture["actions"]), torch.tensor(expected), atol=1e-6)
+    card = (dest / "README.md").read_text()
+    assert "| 96 | 90 | 88 | 70 | 62 | **81** |" in card and "0123abcd" in card and "avx512_bf16" in card
+    assert "--budget=cpu-1h --datasets=play --methods=near --seeds=0" in card
+
+
+def test_release_replaces_only_a_release_folder(checkpoint, tmp_path):
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "notes.txt").write_text("x")
+    cfg = release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(user), overwrite=True)
+    with pytest.raises(OutputExistsError, match="not a release folder"):
+        release.build_release(cfg)
+    assert (user / "notes.txt").read_text() == "x"
+    dest = tmp_path / "rel"
+    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
+    with pytest.raises(OutputExistsError, match="--overwrite=true"):
+        release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
+    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest), overwrite=True))
+
+
+def test_push_uploads_the_release_folder_as_it_is(checkpoint, tmp_path, monkeypatch):
+    import huggingface_hub
+
+    dest = tmp_path / "rel"
+    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
+    calls = []
+    monkeypatch.setattr(huggingface_hub.HfApi, "create_repo", lambda self, repo_id, **kw: SimpleNamespace(repo_id=repo_id))
+
+    def upload_folder(self, *, repo_id, folder_path, **kwargs):
+        calls.append((repo_id, sorted(p.name for p in Path(folder_path).iterdir())))
+
+    monkeypatch.setattr(huggingface_hub.HfApi, "upload_folder", upload_folder)
+    assert release.push_release(dest, "org/near-cube-single-play") == "org/near-cube-single-play"
+    assert calls == [("org/near-cube-single-play", sorted(RELEASE_FILES))]
+    (dest / "model.safetensors").write_bytes(b"broken")
+    with pytest.raises(ValueError, match="cannot be read"):
+        release.push_release(dest, "org/near-cube-single-play")
+    assert len(calls) == 1  # a broken folder never goes up
