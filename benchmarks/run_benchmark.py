@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.hardware import machine_info, native_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -203,27 +204,6 @@ def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra
 
 def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
     return f"{method}{tag}_{dataset}_seed{seed}"
-
-
-def machine_info() -> dict:
-    """What a timing depends on: the CPU model, its vector/bf16 flags, the cores."""
-    model, flags = "unknown", set()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        for line in cpuinfo.read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == "model name" and model == "unknown":
-                model = value.strip()
-            elif key.strip() == "flags" and not flags:
-                flags = set(value.split())
-    wanted = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
-    return {"cpu_model": model, "cpu_flags": [f for f in wanted if f in flags], "cores": os.cpu_count()}
-
-
-def native_bf16(info: dict) -> bool:
-    """bf16 autocast pays off only with native bf16 matmuls (AVX512-BF16 or AMX); without them it is ~10x
-    slower than fp32 (measured on an AVX2-only EPYC), so the dtype follows the CPU's flags."""
-    return bool({"avx512_bf16", "amx_bf16"} & set(info["cpu_flags"]))
 
 
 def git_revision() -> str:

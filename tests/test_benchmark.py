@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from lerobot_near import hardware
+
 ROOT = Path(__file__).parents[1]
 spec = importlib.util.spec_from_file_location("run_benchmark", ROOT / "benchmarks" / "run_benchmark.py")
 bench = importlib.util.module_from_spec(spec)
@@ -84,7 +86,7 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
 
 
 def test_bf16_only_where_the_cpu_has_native_bf16():
-    assert not bench.native_bf16({"cpu_flags": ["avx2", "fma", "avx512f"]})
-    assert bench.native_bf16({"cpu_flags": ["avx2", "avx512_bf16"]}) and bench.native_bf16({"cpu_flags": ["amx_bf16"]})
-    info = bench.machine_info()
+    assert not hardware.native_bf16({"cpu_flags": ["avx2", "fma", "avx512f"]})
+    assert hardware.native_bf16({"cpu_flags": ["avx2", "avx512_bf16"]}) and hardware.native_bf16({"cpu_flags": ["amx_bf16"]})
+    info = hardware.machine_info()
     assert info["cores"] >= 1 and set(info["cpu_flags"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
