@@ -25,7 +25,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 
@@ -224,7 +224,7 @@ def train_command(method: str, dataset: str, seed: int, budget: Budget, data: tu
     ]  # fmt: skip
     if method not in BASELINE_SKIPS_EXTRA:
         cmd += budget.extra_train_args
-    return cmd
+    return cmd + list(args.train_args)
 
 
 def calibrate_steps(method: str, dataset: str, seed: int, budget: Budget, data, run_dir: Path, args, env) -> dict:
@@ -317,7 +317,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
         "train_peak_rss_mb": float(rss.read_text()) if rss.exists() else None,
         "held_out": measure_held_out(method, run_dir, root, args, env),
         "calibration": calibration, "use_amp": args.use_amp, "threads": budget.threads or args.threads or None,
-        "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
+        "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag, "train_args": list(args.train_args),
     }  # fmt: skip
     write_text_atomic(result_path, json.dumps(result))
     return result
@@ -414,7 +414,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         j_max = max(int(j) for j in held[0][1][0]["held_out"]["inverse_dynamics_r2_mean"])
         lines += [
             "", "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
-            f"target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
+            "target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
             f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: all varying dims |",
             "|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
@@ -435,9 +435,9 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
 
 
 def make_figures(out: Path, results: list[dict]) -> list[Path]:
-    from lerobot_near.diagnostics import plot_success_length_cdf
-
     import matplotlib
+
+    from lerobot_near.diagnostics import plot_success_length_cdf
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -489,12 +489,19 @@ def main():
     p.add_argument("--out", default=None, help="runs (checkpoints, logs); default benchmarks/results/<budget>")
     p.add_argument("--report_dir", default=None, help="result files and report; default benchmarks/reports/<budget>")
     p.add_argument("--tag", default="", help="names a recipe variant: its runs get rows of their own")
+    p.add_argument("--train_args", nargs="*", default=[], help="extra lerobot-train flags of a variant, e.g. "
+                   "--train_args=--policy.num_train_refine_steps=1 (give it a --tag)")
+    p.add_argument("--train_seconds", type=float, default=None, help="override the budget's training wall-clock")
     p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
                    help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     p.add_argument("--data_dir", default=None, help="default benchmarks/results/data (shared across budgets)")
     p.add_argument("--report_only", action="store_true", help="rebuild results.md/json and figures from finished runs")
     args = p.parse_args()
     budget = BUDGETS[args.budget]
+    if args.train_seconds:
+        budget = replace(budget, train_seconds=args.train_seconds)
+    if (args.train_args or args.train_seconds) and not args.tag:
+        p.error("a variant (--train_args / --train_seconds) needs a --tag, so its rows stay apart")
     out = Path(args.out or ROOT / "benchmarks" / "results" / args.budget)
     data_dir = Path(args.data_dir or ROOT / "benchmarks" / "results" / "data")
     report_dir = Path(args.report_dir or ROOT / "benchmarks" / "reports" / args.budget)

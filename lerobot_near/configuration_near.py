@@ -79,13 +79,13 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Noise draws per candidate (Fig. 4 uses 12); the plan with the lowest energy over all draws wins.
     samples_per_candidate: int = 1
     # K: replan every K env steps (receding horizon). K = state_stride replans as the plan's next token
-    # is reached, so the inverse model also acts on the short gaps j < stride; on the cpu-budget seed-0
-    # checkpoints K = 8 gave play 72 % and noisy 32 % against 52 % and 0 % with K = 4 (50 episodes each,
-    # benchmarks/reports/cpu/ablations.md).
+    # is reached, so the inverse model also acts on the short gaps j < stride and a plan is followed to its
+    # next waypoint before being redrawn (measured: benchmarks/reports/cpu/ablations.md).
     n_action_steps: int = 8
     # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
-    # random arm pose, so [19, 20, 21] (the cube position of cube-single) is the cube-only option: it took
-    # play from 14 % to 52 % at the cpu budget, and the shipped cube-single configs use it.
+    # random arm pose that the task does not ask for, so the shipped cube-single configs clamp only the cube
+    # position (`state_dims("cube_pos")` = 19-21 in lerobot_near.datasets.npz_format; measured:
+    # benchmarks/reports/cpu/ablations.md).
     goal_dims: list[int] | None = None
 
     # --- Weight averaging --------------------------------------------------------------------------------

@@ -17,11 +17,16 @@ import numpy as np
 import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from .datasets.npz_format import state_dims
 from .planning import plan
 from .state_memory import StateMemory
 
-# cube-single state layout (see README): the dims that decide what the arm does next.
-STATE_GROUPS = {"effector_xyz": [12, 13, 14], "gripper": [17], "cube_xyz": [19, 20, 21]}
+# cube-single's state layout: the dims that decide what the arm does next.
+STATE_GROUPS = {
+    "effector_xyz": state_dims("effector_pos"),
+    "gripper": state_dims("gripper_opening"),
+    "cube_xyz": state_dims("cube_pos"),
+}
 
 
 def _r2(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:

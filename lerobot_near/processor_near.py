@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 import torch
-
 from lerobot.configs import FeatureType, NormalizationMode, PipelineFeatureType, PolicyFeature
 from lerobot.processor import (
     NormalizerProcessorStep,

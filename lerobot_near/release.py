@@ -98,9 +98,10 @@ def build_release(cfg: ReleaseConfig) -> Path:
 
 def golden_observations() -> list[dict]:
     """OGBench cube-single's reset state and goal of each of its five tasks (seed 0)."""
-    import ogbench
+    from lerobot_near.envs.names import resolve_task
+    from lerobot_near.envs.ogbench import make_ogbench
 
-    env = ogbench.make_env_and_datasets("cube-single-play-v0", env_only=True)
+    env = make_ogbench(resolve_task("cube-single-v0"))
     obs = []
     for task_id in range(1, 6):
         ob, info = env.reset(seed=0, options=dict(task_id=task_id))
@@ -150,7 +151,7 @@ def model_card(config, result: dict | None, name: str) -> str:
         "",
         "```bash",
         "pip install lerobot_policy_near   # or: pip install -e . in a clone",
-        f"lerobot-eval --policy.path=<this repo id or folder> --env.type=ogbench --env.task=cube-single-v0 "
+        "lerobot-eval --policy.path=<this repo id or folder> --env.type=ogbench --env.task=cube-single-v0 "
         "--eval.n_episodes=50 --eval.batch_size=1 --output_dir=outputs/eval",
         "```",
         "",

@@ -5,9 +5,9 @@ import json
 import sys
 
 import torch
+from lerobot.policies.factory import make_pre_post_processors
 
 import lerobot_near  # noqa: F401
-from lerobot.policies.factory import make_pre_post_processors
 from lerobot_near.modeling_near import NEaRPolicy
 
 source = sys.argv[1]

@@ -11,7 +11,12 @@ from pathlib import Path
 import pytest
 
 from lerobot_near.datasets import atomic
-from lerobot_near.datasets.atomic import OutputExistsError, OutputLockedError, atomic_outputs, is_lerobot_dataset
+from lerobot_near.datasets.atomic import (
+    OutputExistsError,
+    OutputLockedError,
+    atomic_outputs,
+    is_lerobot_dataset,
+)
 
 
 def _write_dataset(folder: Path, label: str) -> None:
@@ -49,6 +54,7 @@ def _write_pair_in_subprocess(tmp_path: Path, label: str, kill_at: str | None) -
     return subprocess.run([sys.executable, "-c", code]).returncode
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kill_at", ["old-moved-0", "moved-0", "old-moved-1", "moved-1", "journal-moved"])
 def test_kill_during_commit_leaves_old_or_new_pair_and_next_run_cleans_up(tmp_path, kill_at):
     for dest in _pair(tmp_path):
@@ -65,6 +71,7 @@ def test_kill_during_commit_leaves_old_or_new_pair_and_next_run_cleans_up(tmp_pa
     assert _hidden(tmp_path) == []  # no .tmp-, .old-, journal or lock left
 
 
+@pytest.mark.slow
 def test_a_write_killed_before_its_commit_leaves_the_old_pair_and_its_temporaries_are_removed(tmp_path):
     for dest in _pair(tmp_path):
         _write_dataset(dest, "old")

@@ -64,6 +64,7 @@ def _batches(dataset, batch_size=16):
 
 
 # --- Registration --------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_registration_in_fresh_process():
     code = (
         "from lerobot.utils.import_utils import register_third_party_plugins\n"
@@ -167,7 +168,7 @@ def test_training_steps_and_checkpoint(cfg_cls, tiny_dataset, tmp_path):
     cfg, policy, pre, post = _make(cfg_cls, tiny_dataset)
     assert policy._training_goals is not None
     if cfg_cls is GCIQLConfig:  # the target critics start as an exact copy (OGBench)
-        assert all(torch.equal(t, o) for t, o in zip(policy.target_critic.parameters(), policy.critic.parameters()))
+        assert all(torch.equal(t, o) for t, o in zip(policy.target_critic.parameters(), policy.critic.parameters(), strict=False))
     optim = cfg.get_optimizer_preset().build(policy.get_optim_params())
     batches = _batches(tiny_dataset)
     before = {k: v.clone() for k, v in policy.state_dict().items()}
@@ -269,36 +270,11 @@ def _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post) -> dict:
     return info["aggregated"]
 
 
-def _eval_one_episode_with_ogbench(policy, pre, post) -> dict:
-    """Fallback while lerobot_near.envs is absent: OGBench's env driven through the same processors."""
-    import ogbench
-
-    env = ogbench.make_env_and_datasets("cube-single-play-v0", env_only=True)
-    ob, info = env.reset(seed=0, options=dict(task_id=1))
-    goal = torch.as_tensor(info["goal"], dtype=torch.float32)[None]
-    policy.reset()
-    for _ in range(200):
-        obs = {OBS_STATE: torch.as_tensor(ob, dtype=torch.float32)[None], OBS_GOAL: goal}
-        action = post(policy.select_action(pre(obs)))
-        assert action.shape == (1, ACTION_DIM)
-        ob, _, terminated, truncated, info = env.step(action[0].numpy())
-        if terminated or truncated:
-            break
-    env.close()
-    assert terminated or truncated
-    return {"pc_success": 100.0 * float(info["success"])}
-
-
 @pytest.mark.parametrize("cfg_cls", [GCBCConfig, GCIQLConfig], ids=["gcbc", "gciql"])
 def test_one_eval_episode_on_cube_single(cfg_cls, tiny_dataset):
     """A full episode of cube-single task 1 through preprocessor -> select_action -> postprocessor."""
     tiny_dataset, _ = tiny_dataset
     cfg, policy, pre, post = _make(cfg_cls, tiny_dataset)
     policy.eval()
-    try:
-        import lerobot_near.envs  # noqa: F401
-    except ImportError:
-        result = _eval_one_episode_with_ogbench(policy, pre, post)
-    else:
-        result = _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post)
+    result = _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post)
     assert 0.0 <= result["pc_success"] <= 100.0

@@ -30,6 +30,7 @@ from lerobot_near.datasets.npz_format import (
     episode_bounds,
     load_npz,
     save_npz,
+    state_dims,
 )
 
 EP_LEN = 40
@@ -94,10 +95,10 @@ def test_collected_npz_has_official_layout(datasets_collected, dataset_type):
         # terminals=True exactly on each episode's last row, as TimeLimit truncation gives
         assert np.array_equal(np.flatnonzero(arrays["terminals"]), np.arange(1, n_eps + 1) * EP_LEN - 1)
         assert np.abs(arrays["actions"]).max() <= 1.0
-        # the state is the env's observation: cube position (obs 19:22) = (qpos cube xyz - centre) * 10
+        # the state is the env's observation: cube position = (qpos cube xyz - centre) * 10
         centre = np.array([0.425, 0.0, 0.0], dtype=np.float32)
         np.testing.assert_allclose(
-            arrays["observations"][:, 19:22], (arrays["qpos"][:, 14:17] - centre) * 10, atol=1e-4
+            arrays["observations"][:, state_dims("cube_pos")], (arrays["qpos"][:, 14:17] - centre) * 10, atol=1e-4
         )
 
 

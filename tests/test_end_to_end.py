@@ -24,6 +24,7 @@ def _cli(args: list[str]) -> str:
     return out.stdout + out.stderr
 
 
+@pytest.mark.slow
 def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
     ds, _ = tiny_dataset
     train_dir = tmp_path / "train"

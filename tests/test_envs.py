@@ -23,9 +23,11 @@ from lerobot.processor.converters import (
 )
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
+from lerobot_near.datasets.npz_format import state_dims
 from lerobot_near.envs import OGBenchEnvConfig, make_ogbench_env, resolve_task
 from lerobot_near.errors import ConfigError
 
+CUBE = state_dims("cube_pos")
 CENTER = np.array([0.425, 0.0, 0.0])  # OGBench's xyz_center; positions in the observation are (p - c) * 10
 JITTER = 0.01 * np.sqrt(2) + 1e-4  # OGBench jitters the cube start by U(-0.01, 0.01) m in x and y
 
@@ -39,7 +41,7 @@ def cube_single_tasks() -> list[dict]:
 
 
 def cube_xyz(scaled: np.ndarray) -> np.ndarray:
-    return np.asarray(scaled[19:22], dtype=np.float64) / 10 + CENTER
+    return np.asarray(scaled[CUBE], dtype=np.float64) / 10 + CENTER
 
 
 class CubeOraclePolicy(PreTrainedPolicy):
@@ -64,11 +66,11 @@ class CubeOraclePolicy(PreTrainedPolicy):
         states = batch["observation.state"].double().numpy()
         goals = batch["observation.goal"].double().numpy()
         if self._oracles is None:
-            self.episode_starts.append((list(batch["task"]), states[:, 19:22].copy(), goals[:, 19:22].copy()))
+            self.episode_starts.append((list(batch["task"]), states[:, CUBE].copy(), goals[:, CUBE].copy()))
             self._oracles = [self._make_oracle() for _ in states]
         if not self.scripted:
             return torch.zeros(len(states), 5)
-        actions = [o.select_action(None, self._oracle_info(s, g)) for o, s, g in zip(self._oracles, states, goals)]
+        actions = [o.select_action(None, self._oracle_info(s, g)) for o, s, g in zip(self._oracles, states, goals, strict=False)]
         return torch.tensor(np.stack(actions), dtype=torch.float32)
 
     @staticmethod
@@ -290,7 +292,7 @@ def test_lerobot_eval_counts_oracle_success_per_task():
     for i, (names, starts, goals) in enumerate(policy.episode_starts):
         task = tasks[i // 2]  # tasks run in order, two rollouts each
         assert names == [task["task_name"]] * 2
-        for start, goal in zip(starts, goals):
+        for start, goal in zip(starts, goals, strict=False):
             assert np.linalg.norm(start[:2] / 10 + CENTER[:2] - task["init_xyzs"][0][:2]) <= JITTER
             np.testing.assert_allclose(goal / 10 + CENTER, task["goal_xyzs"][0], atol=1e-3)
 

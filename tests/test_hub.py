@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 HERE = Path(__file__).parent
 
 EXPECTED_MODEL_FILES = {"README.md", "config.json", "model.safetensors", "train_config.json"}
@@ -28,6 +30,7 @@ def _run(args, env=None):
     return out.stdout
 
 
+@pytest.mark.slow
 def test_push_to_hub_and_offline_load_from_hub_cache(tiny_dataset, tmp_path):
     ds, _ = tiny_dataset
     _run([str(HERE / "_hub_script.py"), str(ds.root), str(tmp_path)])

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import make_tiny_policy, tiny_config, train
+from helpers import make_tiny_policy, tiny_config, train
 
 from lerobot_near.energy import boundary_mask
 from lerobot_near.errors import ConfigError
@@ -27,6 +27,7 @@ def trained(tiny_dataset):
     return policy, pre, post, losses
 
 
+@pytest.mark.slow
 def test_plugin_is_discovered_in_a_fresh_process():
     code = (
         "import sys\n"
@@ -182,6 +183,7 @@ def test_config_rejects_bad_knobs(bad, message):
     assert not issubclass(ConfigError, ValueError)  # draccus would swallow its message (lerobot_near/errors.py)
 
 
+@pytest.mark.slow
 def test_lerobot_cli_shows_why_a_config_is_rejected(tmp_path):
     """LeRobot's own commands end with the plugin's reason, not draccus's "Couldn't instantiate"."""
     bin_dir = Path(sys.executable).parent

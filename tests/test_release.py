@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from conftest import make_tiny_policy, train
+from helpers import make_tiny_policy, train
 
 from lerobot_near import release
 from lerobot_near.datasets.atomic import OutputExistsError

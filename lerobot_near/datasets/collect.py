@@ -38,6 +38,7 @@ from lerobot_near.datasets.npz_format import (
     ALL_KEYS,
     episode_bounds,
     save_npz,
+    state_dims,
     val_path_for,
 )
 
@@ -100,7 +101,9 @@ _worker: dict = {}
 
 def _make_env_and_oracle(dataset_type: str, episode_length: int):
     # Imported here: ogbench pulls in MuJoCo, which the converter-only path does not need.
-    import ogbench
+    from lerobot_near.envs.headless import import_ogbench
+
+    ogbench = import_ogbench()
     from ogbench.manipspace.oracles.markov.cube_markov import CubeMarkovOracle
     from ogbench.manipspace.oracles.plan.cube_plan import CubePlanOracle
 
@@ -202,7 +205,7 @@ def _run_jobs(cfg: CollectConfig, jobs: list[tuple[str, int]]):
 def dataset_summary(arrays: dict[str, np.ndarray], segments: list[int] | None = None) -> dict:
     """Numbers for comparing play and noisy: segments/episode, action std, how far and wide the cube goes."""
     bounds = episode_bounds(arrays["terminals"])
-    cube = arrays["observations"][:, 19:22].astype(np.float64) / 10.0  # metres (obs are scaled x10)
+    cube = arrays["observations"][:, state_dims("cube_pos")].astype(np.float64) / 10.0  # metres (obs are scaled x10)
     travel = [np.linalg.norm(np.diff(cube[s:e], axis=0), axis=1).sum() for s, e in bounds]
     net = [np.linalg.norm(cube[e - 1] - cube[s]) for s, e in bounds]
     summary = {
@@ -237,7 +240,7 @@ def collect_dataset(cfg: CollectConfig) -> dict:
         seconds = time.perf_counter() - start
         splits = {"train": results[: cfg.num_episodes], "val": results[cfg.num_episodes :]}
         summaries = {}
-        for split, tmp in zip(("train", "val"), tmps):
+        for split, tmp in zip(("train", "val"), tmps, strict=False):
             arrays = {key: np.concatenate([ep[key] for ep, _ in splits[split]]) for key in ALL_KEYS}
             save_npz(tmp, arrays)
             summaries[split] = dataset_summary(arrays, [seg for _, seg in splits[split]])
@@ -255,7 +258,12 @@ def collect_dataset(cfg: CollectConfig) -> dict:
 def _collect_cli(cfg: CollectConfig) -> None:
     convert_cfg = None
     if cfg.convert:
-        from lerobot_near.datasets.convert import ConvertConfig, check_outputs_free, convert_dataset, output_roots
+        from lerobot_near.datasets.convert import (
+            ConvertConfig,
+            check_outputs_free,
+            convert_dataset,
+            output_roots,
+        )
 
         convert_cfg = ConvertConfig(
             npz_path=str(npz_outputs(cfg)[0]),

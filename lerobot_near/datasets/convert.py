@@ -139,8 +139,9 @@ def resolve_dataset_name(name: str, dataset_dir: str = DEFAULT_DATASET_DIR, down
         raise DatasetNotFoundError(
             f"{train} (or its val file) is not cached and --download=false. " + _how_to_get(name, directory)
         )
-    import ogbench
+    from lerobot_near.envs.headless import import_ogbench
 
+    ogbench = import_ogbench()
     try:
         with _socket_timeout(DOWNLOAD_TIMEOUT_S):
             ogbench.download_datasets([name], dataset_dir=str(directory))

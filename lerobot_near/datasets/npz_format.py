@@ -49,6 +49,14 @@ ACTION_NAMES: list[str] = ["delta_x", "delta_y", "delta_z", "delta_yaw", "delta_
 assert len(STATE_NAMES) == STATE_DIM and len(ACTION_NAMES) == ACTION_DIM
 
 
+def state_dims(group: str) -> list[int]:
+    """Indices of the state dims named ``<group>.*`` (or exactly ``group``), e.g. ``cube_pos`` -> [19, 20, 21]."""
+    dims = [i for i, name in enumerate(STATE_NAMES) if name == group or name.startswith(group + ".")]
+    if not dims:
+        raise KeyError(f"no state dim is named {group!r}; the groups are {sorted({n.split('.')[0] for n in STATE_NAMES})}")
+    return dims
+
+
 class DatasetFormatError(ValueError):
     """Input or output that does not match the OGBench layout; the message names the problem and the fix."""
 

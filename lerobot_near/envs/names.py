@@ -39,7 +39,10 @@ class OGBenchTask:
 def supported_env_ids() -> list[str]:
     """OGBench's state-based goal-conditioned manipulation env ids, as registered by OGBench itself."""
     import gymnasium as gym
-    import ogbench  # noqa: F401  (registers OGBench's envs)
+
+    from .headless import import_ogbench
+
+    import_ogbench()  # registers OGBench's envs
 
     return sorted(
         env_id

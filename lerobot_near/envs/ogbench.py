@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from .headless import import_ogbench
 from .names import OGBenchTask, resolve_task
 
 GYM_ID = "lerobot_near/OGBenchGoal-v0"
@@ -38,9 +39,7 @@ class OGBenchSpec:
 
 def make_ogbench(task: OGBenchTask) -> gym.Env:
     """The OGBench env, built the way OGBench says to (`make_env_and_datasets(..., env_only=True)`)."""
-    import ogbench
-
-    return ogbench.make_env_and_datasets(task.make_name, env_only=True)
+    return import_ogbench().make_env_and_datasets(task.make_name, env_only=True)
 
 
 def describe(task: str) -> OGBenchSpec:

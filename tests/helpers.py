@@ -1,0 +1,90 @@
+"""Helpers the tests share: a tiny structured dataset, a small NEaR config and policy, a plain training loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+STATE_DIM, ACTION_DIM = 28, 5
+
+
+def synthetic_episode(rng: np.random.Generator, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """A smooth trajectory whose action is a function of the next state change, so both the energy and
+    the inverse dynamics have something to learn."""
+    t = np.arange(length, dtype=np.float32)[:, None]
+    freq = rng.uniform(0.02, 0.08, size=(1, STATE_DIM)).astype(np.float32)
+    phase = rng.uniform(0, 2 * np.pi, size=(1, STATE_DIM)).astype(np.float32)
+    states = np.sin(freq * t + phase).astype(np.float32)
+    delta = np.diff(states, axis=0, append=states[-1:])
+    actions = np.tanh(20 * delta[:, :ACTION_DIM]).astype(np.float32)
+    return states, actions
+
+
+def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = "local/near_tiny"):
+    from lerobot.datasets import LeRobotDataset
+
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+    }
+    ds = LeRobotDataset.create(repo_id=repo_id, fps=20, root=root, features=features, use_videos=False)
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for _ in range(n_episodes):
+        states, actions = synthetic_episode(rng, length)
+        episodes.append(states)
+        for s, a in zip(states, actions, strict=True):
+            ds.add_frame({"observation.state": s, "action": a, "task": "tiny"})
+        ds.save_episode()
+    ds.finalize()
+    return LeRobotDataset(repo_id, root=root), episodes
+
+
+def tiny_config(**overrides):
+    from lerobot_near.configuration_near import NEaRConfig
+
+    kwargs = dict(
+        device="cpu",
+        horizon=6,
+        state_stride=2,
+        dim_model=32,
+        n_layers=2,
+        n_heads=2,
+        dim_feedforward=64,
+        inverse_dynamics_hidden_dims=(64, 64),
+        n_action_steps=2,
+    )
+    kwargs.update(overrides)
+    return NEaRConfig(**kwargs)
+
+
+def make_tiny_policy(dataset, **overrides):
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    cfg = tiny_config(**overrides)
+    policy = make_policy(cfg, ds_meta=dataset.meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
+    return policy, pre, post
+
+
+def train(policy, pre, dataset, steps: int, batch_size: int = 64, lr: float = 1e-3, seed: int = 0) -> list[float]:
+    """A plain optimisation loop for unit tests (the real path is lerobot-train, tested end to end)."""
+    torch.manual_seed(seed)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=True)
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=lr)
+    losses, it = [], iter(loader)
+    policy.train()
+    for _ in range(steps):
+        try:
+            batch = next(it)
+        except StopIteration:
+            it = iter(loader)
+            batch = next(it)
+        loss, _ = policy.forward(pre(batch))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        policy.update()  # as lerobot-train does after every optimizer step (EMA)
+        losses.append(loss.item())
+    policy.eval()
+    return losses
