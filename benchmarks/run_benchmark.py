@@ -324,7 +324,7 @@ def run_one(method: str, dataset: str, seed: int, budget: Budget, data: tuple[st
 
 
 def measure_held_out(method: str, run_dir: Path, root: Path, args, env) -> dict | None:
-    """NEaR only: the planner's and the inverse model's errors on the val split (lerobot_near/held_out.py)."""
+    """NEaR only: the planner's and the inverse model's errors on the val split (lerobot_near/policies/near/held_out.py)."""
     val_root = root.parent / f"{root.name}-val"
     if method != "near" or not (val_root / "meta" / "info.json").exists():
         return None
@@ -437,7 +437,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
 def make_figures(out: Path, results: list[dict]) -> list[Path]:
     import matplotlib
 
-    from lerobot_near.diagnostics import plot_success_length_cdf
+    from lerobot_near.policies.near.diagnostics import plot_success_length_cdf
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

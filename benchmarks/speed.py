@@ -19,9 +19,10 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_near.configuration_near import OBS_GOAL, NEaRConfig
-from lerobot_near.modeling_near import NEaRPolicy
-from lerobot_near.state_memory import StateMemory
+from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.state_memory import StateMemory
+from lerobot_near.policies.near.configuration_near import NEaRConfig
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
 
 def build_policy(overrides: dict, device: str) -> NEaRPolicy:

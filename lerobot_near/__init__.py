@@ -1,14 +1,29 @@
 """lerobot-near: NEaR (Negative Energy as Reward) as a LeRobot plugin.
 
-Importing this package registers everything LeRobot needs to find by name: the `near` policy config,
-the processor steps its checkpoints refer to, and the `ogbench` env config (plus the baselines).
+Importing this package registers everything LeRobot needs to find by name: the policy configs (``near``,
+and the baselines ``gcbc`` and ``gciql``), the processor steps their checkpoints refer to, and the
+``ogbench`` env config.
+
+    core/       the goal-conditioned contract all policies share
+    policies/   near/, gcbc/, gciql/ (and ogbench_common/, what the two baselines share)
+    envs/       --env.type=ogbench
+    datasets/   lerobot-near-collect / lerobot-near-convert
 """
 
 __version__ = "0.1.0"
 
-from . import baselines  # noqa: F401  registers policy types "gcbc" and "gciql"
-from .configuration_near import NEaRConfig  # registers policy type "near"
-from .envs import OGBenchEnvConfig  # registers env type "ogbench"
-from .processor_near import make_near_pre_post_processors  # registers NEaR's processor steps
+from lerobot_near.core.processor import (
+    make_goal_conditioned_pre_post_processors,  # registers the shared steps
+)
+from lerobot_near.envs import OGBenchEnvConfig  # registers env type "ogbench"
+from lerobot_near.policies import GCBCConfig, GCIQLConfig, NEaRConfig  # registers "near", "gcbc", "gciql"
+from lerobot_near.policies.near import make_near_pre_post_processors
 
-__all__ = ["NEaRConfig", "OGBenchEnvConfig", "baselines", "make_near_pre_post_processors"]
+__all__ = [
+    "GCBCConfig",
+    "GCIQLConfig",
+    "NEaRConfig",
+    "OGBenchEnvConfig",
+    "make_goal_conditioned_pre_post_processors",
+    "make_near_pre_post_processors",
+]

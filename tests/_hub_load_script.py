@@ -8,7 +8,7 @@ import torch
 from lerobot.policies.factory import make_pre_post_processors
 
 import lerobot_near  # noqa: F401
-from lerobot_near.modeling_near import NEaRPolicy
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
 source = sys.argv[1]
 policy = NEaRPolicy.from_pretrained(source)

@@ -41,7 +41,7 @@ def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = 
 
 
 def tiny_config(**overrides):
-    from lerobot_near.configuration_near import NEaRConfig
+    from lerobot_near.policies.near.configuration_near import NEaRConfig
 
     kwargs = dict(
         device="cpu",

@@ -3,10 +3,11 @@ one closed-loop episode on OGBench's cube-single env each."""
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
-from types import SimpleNamespace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,17 +15,17 @@ import torch
 from lerobot.configs import PreTrainedConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-import lerobot_near.baselines  # noqa: F401  (registers gcbc / gciql)
-from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
-from lerobot_near.baselines.gciql.configuration_gciql import GCIQLConfig
-from lerobot_near.baselines.goal_relabeling import (
+import lerobot_near.policies  # noqa: F401  (registers gcbc / gciql)
+from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.state_memory import StateMemory
+from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
+from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
+from lerobot_near.policies.ogbench_common.goal_relabeling import (
     GoalMix,
     GoalRelabeler,
     goal_reward_and_mask,
 )
-from lerobot_near.configuration_near import OBS_GOAL
-from lerobot_near.errors import ConfigError
-from lerobot_near.state_memory import StateMemory
 
 STATE_DIM, ACTION_DIM = 28, 5
 SMALL = dict(actor_hidden_dims=(64, 64), device="cpu")
@@ -39,7 +40,6 @@ def _make(policy_cls_cfg, dataset, **overrides):
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     if policy_cls_cfg is GCIQLConfig:
-        overrides.setdefault("alpha", 1.0)  # the tiny dataset's name does not say play or noisy
         overrides.setdefault("value_hidden_dims", (64, 64))
     cfg = policy_cls_cfg(**SMALL, **overrides)
     policy = make_policy(cfg, ds_meta=dataset.meta)
@@ -88,11 +88,12 @@ def test_config_defaults_follow_ogbench():
     assert cfg.actor_goal_mix == GoalMix(0.0, 1.0, 0.0, False) == GCBCConfig().actor_goal_mix
     assert cfg.actor_loss == "ddpgbc" and cfg.gc_negative and cfg.const_std
     assert cfg.value_hidden_dims == cfg.actor_hidden_dims == (512, 512, 512)
-    assert GCIQLConfig().resolve_alpha("local/cube-single-play-v0") == 1.0
-    assert GCIQLConfig().resolve_alpha("/data/cube-single-noisy-v0") == 0.03
-    assert GCIQLConfig(alpha=0.3).resolve_alpha("local/other") == 0.3
-    with pytest.raises(ConfigError, match="--policy.alpha"):
-        GCIQLConfig().resolve_alpha("local/other")
+    assert cfg.alpha == 0.3  # the agent's default; the cube-single configs set OGBench's per-dataset values:
+    root = Path(__file__).parents[1] / "configs"
+    alphas = {k: json.loads((root / f"gciql_cube_single_{k}.json").read_text())["policy"]["alpha"] for k in ("play", "noisy")}
+    assert alphas == {"play": 1.0, "noisy": 0.03}
+    with pytest.raises(ConfigError, match="alpha must be >= 0"):
+        GCIQLConfig(alpha=-1.0)
     with pytest.raises(ConfigError, match="sum to 1"):
         GCIQLConfig(value_p_curgoal=0.5)
     assert PreTrainedConfig.get_choice_class("gcbc") is GCBCConfig
@@ -227,17 +228,6 @@ def test_gathered_goals_are_normalized_like_the_batch(state_mode, tiny_dataset):
     raw = policy._training_goals.relabeler.states(batch["index"][:2])
     env_obs = pre({OBS_STATE: raw, OBS_GOAL: raw.clone()})  # at eval the env's goal takes the same transform
     assert torch.allclose(env_obs[OBS_GOAL], gathered[:2], atol=1e-5)
-
-
-def test_gciql_alpha_from_the_dataset_name(tiny_dataset):
-    from lerobot_near.baselines.gciql.modeling_gciql import GCIQLPolicy
-
-    meta = tiny_dataset[0].meta
-    inputs, outputs = _policy_features(meta)
-    cfg = GCIQLConfig(**SMALL, input_features=inputs, output_features=outputs)
-    renamed = SimpleNamespace(root=meta.root, repo_id="local/cube-single-noisy-v0", episodes=meta.episodes)
-    GCIQLPolicy(cfg, dataset_meta=renamed, dataset_stats=meta.stats)
-    assert cfg.alpha == 0.03  # written back, so the checkpoint's config.json records it
 
 
 def test_gciql_actor_loss_does_not_train_the_critic(tiny_dataset):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from lerobot.configs import PreTrainedConfig
 
-from lerobot_near.configuration_near import NEaRConfig
+from lerobot_near.policies.near.configuration_near import NEaRConfig
 
 ROOT = Path(__file__).parents[1]
 

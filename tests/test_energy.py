@@ -4,8 +4,15 @@ from __future__ import annotations
 
 import torch
 
-from lerobot_near.energy import TOKEN_FREE, TOKEN_GOAL, TOKEN_PREFIX, TrajectoryEnergy, boundary_mask, refine
-from lerobot_near.planning import plan
+from lerobot_near.policies.near.energy import (
+    TOKEN_FREE,
+    TOKEN_GOAL,
+    TOKEN_PREFIX,
+    TrajectoryEnergy,
+    boundary_mask,
+    refine,
+)
+from lerobot_near.policies.near.planning import plan
 
 
 def test_boundary_mask_fixes_prefix_and_goal_dims_only():

@@ -23,9 +23,9 @@ from lerobot.processor.converters import (
 )
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
+from lerobot_near.core.errors import ConfigError
 from lerobot_near.datasets.npz_format import state_dims
 from lerobot_near.envs import OGBenchEnvConfig, make_ogbench_env, resolve_task
-from lerobot_near.errors import ConfigError
 
 CUBE = state_dims("cube_pos")
 CENTER = np.array([0.425, 0.0, 0.0])  # OGBench's xyz_center; positions in the observation are (p - c) * 10

@@ -18,7 +18,7 @@ EXPECTED_MODEL_FILES = {"README.md", "config.json", "model.safetensors", "train_
 EXPECTED_PROCESSOR_FILES = {
     "policy_preprocessor.json",
     "policy_preprocessor_step_4_normalizer_processor.safetensors",
-    "policy_preprocessor_step_5_near_goal_normalizer.safetensors",
+    "policy_preprocessor_step_5_goal_normalizer.safetensors",
     "policy_postprocessor.json",
     "policy_postprocessor_step_0_unnormalizer_processor.safetensors",
 }

@@ -12,11 +12,11 @@ import pytest
 import torch
 from helpers import make_tiny_policy, tiny_config, train
 
-from lerobot_near.energy import boundary_mask
-from lerobot_near.errors import ConfigError
-from lerobot_near.modeling_near import NEaRPolicy
-from lerobot_near.processor_near import state_normalizer
-from lerobot_near.state_memory import StateMemory
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.state_memory import StateMemory
+from lerobot_near.policies.near.energy import boundary_mask
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained
     noisy = torch.where(free, 0.7 * target + 0.7 * torch.randn_like(target), target)
     with torch.no_grad():
         before = policy.energy(noisy, free, types)
-    from lerobot_near.energy import refine
+    from lerobot_near.policies.near.energy import refine
 
     after_states = refine(policy.energy, noisy, target, free, types, policy.step_size, 1, create_graph=False)[0].states
     with torch.no_grad():
@@ -143,10 +143,7 @@ def test_nan_inputs_are_rejected(trained):
     obs = _obs()
     obs["observation.goal"][0, 3] = float("nan")
     with pytest.raises(ValueError, match="NaN or inf"):
-        pre(obs)
-    policy.reset()
-    with pytest.raises(ValueError, match="NaN or inf"):
-        policy.select_action(obs)
+        pre(obs)  # checked once, in the preprocessor (lerobot-train and lerobot-eval always run it)
 
 
 def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
@@ -254,8 +251,8 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     Measured on the training episodes: a 150-step model of 8 synthetic episodes does not generalise, and what
     is tested here is the measurement (a real val split is what the benchmark passes).
     """
-    from lerobot_near.diagnostics import DiagnoseConfig, run_diagnostics
-    from lerobot_near.held_out import held_out_errors
+    from lerobot_near.policies.near.diagnostics import DiagnoseConfig, run_diagnostics
+    from lerobot_near.policies.near.held_out import held_out_errors
 
     ds, _ = tiny_dataset
     val = ds
@@ -306,7 +303,7 @@ def test_episodes_shorter_than_the_window_are_named_at_training_start(tiny_datas
 
 
 def test_weights_that_do_not_match_the_config_never_load_silently(trained, tmp_path):
-    from lerobot_near.errors import CheckpointError
+    from lerobot_near.core.errors import CheckpointError
 
     policy, *_ = trained
     policy.save_pretrained(tmp_path / "near")
@@ -337,7 +334,7 @@ def make_tiny_policy_like(policy, **overrides) -> NEaRPolicy:
 
 
 def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, capsys):
-    from lerobot_near import diagnostics
+    from lerobot_near.policies.near import diagnostics
 
     for bad in (str(tmp_path / "missing"), "nobody/no-such-repo"):
         monkeypatch.setattr(sys, "argv", ["lerobot-near-diagnose", f"--policy_path={bad}", "--n_episodes=0"])
@@ -346,3 +343,25 @@ def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, ca
         err = capsys.readouterr().err.strip()
         assert exit_info.value.code == 1 and len(err.splitlines()) == 1, err
         assert err.startswith("error: cannot load a near checkpoint from") and "pretrained_model folder" in err
+
+
+def test_processors_saved_under_the_old_step_names_still_load(trained, tmp_path):
+    """Checkpoints written before the shared core name their steps near_input_validator / near_goal_normalizer."""
+    from lerobot.processor import PolicyProcessorPipeline
+
+    _, pre, *_ = trained
+    pre.save_pretrained(tmp_path)
+    config_path = tmp_path / "policy_preprocessor.json"
+    text = config_path.read_text()
+    assert '"goal_conditioned_input_validator"' in text and '"goal_normalizer"' in text
+    old = text.replace('"goal_conditioned_input_validator"', '"near_input_validator"')
+    old = old.replace("step_5_goal_normalizer.safetensors", "step_5_near_goal_normalizer.safetensors")
+    old = old.replace('"goal_normalizer"', '"near_goal_normalizer"')
+    config_path.write_text(old)
+    state = tmp_path / "policy_preprocessor_step_5_goal_normalizer.safetensors"
+    state.rename(tmp_path / "policy_preprocessor_step_5_near_goal_normalizer.safetensors")
+    loaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
+    obs = _obs()
+    expected, actual = pre(dict(obs)), loaded(dict(obs))
+    assert torch.equal(expected["observation.goal"], actual["observation.goal"])
+    assert torch.equal(expected["observation.state"], actual["observation.state"])

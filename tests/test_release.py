@@ -11,14 +11,14 @@ import pytest
 import torch
 from helpers import make_tiny_policy, train
 
-from lerobot_near import release
 from lerobot_near.datasets.atomic import OutputExistsError
-from lerobot_near.modeling_near import NEaRPolicy
+from lerobot_near.policies.near import release
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
 RELEASE_FILES = {
     "README.md", "config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
     "policy_preprocessor_step_4_normalizer_processor.safetensors",
-    "policy_preprocessor_step_5_near_goal_normalizer.safetensors", "policy_postprocessor.json",
+    "policy_preprocessor_step_5_goal_normalizer.safetensors", "policy_postprocessor.json",
     "policy_postprocessor_step_0_unnormalizer_processor.safetensors",
 }  # fmt: skip
 

@@ -5,8 +5,8 @@ import logging
 import sys
 from collections.abc import Callable
 
+from lerobot_near.core.errors import CheckpointError, ConfigError
 from lerobot_near.datasets.npz_format import DatasetFormatError
-from lerobot_near.errors import CheckpointError, ConfigError
 
 # FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError and OutputLockedError.
 EXPECTED_ERRORS = (DatasetFormatError, FileNotFoundError, FileExistsError, CheckpointError, ConfigError)

@@ -19,8 +19,8 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_near.configuration_near import OBS_GOAL
-from lerobot_near.errors import ConfigError
+from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.errors import ConfigError
 
 from .names import resolve_task
 from .ogbench import GYM_ID, OGBenchSpec, describe, make_ogbench_env

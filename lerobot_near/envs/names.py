@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lerobot_near.errors import ConfigError
+from lerobot_near.core.errors import ConfigError
 
 DATASET_TYPES = ("play", "noisy")  # the dataset kinds OGBench publishes for its manipulation envs
 _ORACLE_REP = "oraclerep"

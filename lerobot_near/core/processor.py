@@ -1,8 +1,10 @@
-"""Pre/post-processing for NEaR: validate inputs, normalize state, goal and action, un-normalize actions.
+"""Pre/post-processing for every goal-conditioned policy here: validate inputs, normalize state, goal and
+action, un-normalize actions.
 
 The goal (``observation.goal``, the env's goal state) lives in state space, so it is normalized with the
 *state* statistics by its own registered step: LeRobot's fine-tuning path rewrites the standard
-``normalizer_processor`` features and would silently drop an extra key put there.
+``normalizer_processor`` features and would silently drop an extra key put there. The NaN/shape checks run
+here, once per batch, and nowhere else on the acting path.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from lerobot.processor import (
 )
 from lerobot.utils.constants import OBS_STATE
 
-from .configuration_near import OBS_GOAL, NEaRConfig
+from lerobot_near.core.constants import OBS_GOAL
 
 
 def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
@@ -41,12 +43,12 @@ def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, 
         return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
     if mode is NormalizationMode.IDENTITY:
         return lambda x: x
-    raise ValueError(f"NEaR supports STATE normalization MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
+    raise ValueError(f"STATE normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
 
 
-@ProcessorStepRegistry.register(name="near_input_validator")
+@ProcessorStepRegistry.register(name="goal_conditioned_input_validator")
 @dataclass
-class NEaRInputValidatorStep(ObservationProcessorStep):
+class GoalConditionedInputValidatorStep(ObservationProcessorStep):
     """Fail early, with the fix in the message, on inputs the checkpoint cannot handle."""
 
     state_dim: int = 0
@@ -56,7 +58,7 @@ class NEaRInputValidatorStep(ObservationProcessorStep):
             value = observation.get(key)
             if value is None:
                 if key == OBS_STATE:
-                    raise ValueError(f"NEaR needs '{OBS_STATE}' in its input; got keys {sorted(observation)}.")
+                    raise ValueError(f"The policy needs '{OBS_STATE}' in its input; got keys {sorted(observation)}.")
                 continue
             value = torch.as_tensor(value)
             if self.state_dim and value.shape[-1] != self.state_dim:
@@ -77,18 +79,32 @@ class NEaRInputValidatorStep(ObservationProcessorStep):
         return features
 
 
-@ProcessorStepRegistry.register(name="near_goal_normalizer")
+@ProcessorStepRegistry.register(name="goal_normalizer")
 @dataclass
 class GoalNormalizerProcessorStep(NormalizerProcessorStep):
     """Normalizes ``observation.goal`` with the state statistics (saved under the goal key)."""
+
+
+# The names checkpoints saved before the shared core existed refer to; they load as the same steps.
+@ProcessorStepRegistry.register(name="near_input_validator")
+@dataclass
+class LegacyNEaRInputValidatorStep(GoalConditionedInputValidatorStep):
+    pass
+
+
+@ProcessorStepRegistry.register(name="near_goal_normalizer")
+@dataclass
+class LegacyNEaRGoalNormalizerStep(GoalNormalizerProcessorStep):
+    pass
 
 
 def goal_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
     return {OBS_GOAL: stats[OBS_STATE]} if stats and OBS_STATE in stats else None
 
 
-def make_near_pre_post_processors(config: NEaRConfig, dataset_stats: dict[str, dict[str, Any]] | None = None):
-    """LeRobot's default pipeline plus NEaR's input checks and goal normalization.
+def make_goal_conditioned_pre_post_processors(config, dataset_stats: dict[str, dict[str, Any]] | None = None):
+    """LeRobot's default pipeline plus the input checks and the goal normalization. ``config`` is any policy
+    config with ``input_features``, ``normalization_mapping`` and ``state_std_floor`` (NEaR, GCBC, GCIQL).
 
     The std floor is the normalizers' eps (their saved config), so it survives fine-tuning, which swaps in
     the new dataset's raw statistics.
@@ -96,7 +112,7 @@ def make_near_pre_post_processors(config: NEaRConfig, dataset_stats: dict[str, d
     steps = make_default_policy_processor_steps(config, dataset_stats)
     steps.normalize.eps = config.state_std_floor
     state_feature = config.input_features.get(OBS_STATE, PolicyFeature(FeatureType.STATE, (0,)))
-    validator = NEaRInputValidatorStep(state_dim=state_feature.shape[0])
+    validator = GoalConditionedInputValidatorStep(state_dim=state_feature.shape[0])
     goal_normalizer = GoalNormalizerProcessorStep(
         features={OBS_GOAL: state_feature},
         norm_map=config.normalization_mapping,

@@ -11,8 +11,8 @@ the cube-single lines of ``impls/hyperparameters.sh``:
   current frame else -1 (``gc_negative``), mask = 0 on that success (index equality, as OGBench);
 * actor: Gaussian, constant std, on future-uniform goals, trained by DDPG+BC:
   -min_i Q_i(s, g, clip(mu)) / mean|Q| (critic parameters held fixed) - alpha * log pi(a | s, g);
-  alpha = 1.0 on cube-single-play, 0.03 on cube-single-noisy (``alpha=None`` picks it from the dataset
-  name). AWR (``actor_loss="awr"``, alpha = inverse temperature) is available as in the reference.
+  alpha = 1.0 on cube-single-play, 0.03 on cube-single-noisy, set by the shipped configs as OGBench sets them on
+  its command line (the agent's own default is 0.3). AWR (``actor_loss="awr"``, alpha = inverse temperature) is available as in the reference.
 * one Adam (lr 3e-4) over value, critics and actor on the summed loss; eval takes the mean action, clipped.
 
 Deliberate differences from the reference:
@@ -22,9 +22,6 @@ Deliberate differences from the reference:
   RNG (seeded by ``lerobot-train --seed``).
 * Batch size and step count are ``lerobot-train``'s ``--batch_size`` / ``--steps`` (OGBench: 1M x 1024; the
   CPU budget of this package uses far fewer, see the benchmark configs).
-* ``alpha`` defaults to ``None``: resolved from the training dataset's repo id / root (``play`` -> 1.0,
-  ``noisy`` -> 0.03, OGBench's per-dataset values) and written back into the config, so the checkpoint
-  records the value used; any other dataset must pass ``--policy.alpha``. OGBench's own default is 0.3.
 * Actions go through LeRobot's MIN_MAX normalization with the dataset's min/max (OGBench: raw). On OGBench
   data the actions span [-1, 1], so this is the identity up to float error; the [-1, 1] clip (eval and the
   DDPG action) is applied in normalized space. States are raw as in OGBench (STATE = IDENTITY).
@@ -42,13 +39,11 @@ from dataclasses import dataclass
 
 from lerobot.configs import PreTrainedConfig
 
-from lerobot_near.baselines.config_common import GoalConditionedBaselineConfig
-from lerobot_near.baselines.goal_relabeling import GoalMix
-from lerobot_near.errors import ConfigError
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.policies.ogbench_common.config_common import GoalConditionedBaselineConfig
+from lerobot_near.policies.ogbench_common.goal_relabeling import GoalMix
 
 ACTOR_LOSSES = ("ddpgbc", "awr")
-# impls/hyperparameters.sh, cube-single lines: --agent.alpha per dataset type.
-ALPHA_BY_DATASET = {"play": 1.0, "noisy": 0.03}
 
 
 @PreTrainedConfig.register_subclass("gciql")
@@ -79,8 +74,9 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
     # --- Actor loss ----------------------------------------------------------------------------------------
     # "ddpgbc" (OGBench's default) or "awr".
     actor_loss: str = "ddpgbc"
-    # DDPG+BC: BC weight; AWR: inverse temperature. None: from the dataset name (play 1.0, noisy 0.03).
-    alpha: float | None = None
+    # DDPG+BC: BC weight; AWR: inverse temperature. OGBench's default; its cube-single runs (and the shipped
+    # configs) use 1.0 on play and 0.03 on noisy (impls/hyperparameters.sh).
+    alpha: float = 0.3
 
     def __post_init__(self):
         super().__post_init__()
@@ -91,7 +87,7 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
             raise ConfigError(f"expectile must be in (0, 1), got {self.expectile}.")
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"tau must be in (0, 1], got {self.tau}.")
-        if self.alpha is not None and self.alpha < 0:
+        if self.alpha < 0:
             raise ConfigError(f"alpha must be >= 0, got {self.alpha}.")
         if not self.value_hidden_dims:
             raise ConfigError("value_hidden_dims must name at least one hidden layer.")
@@ -99,17 +95,3 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
     @property
     def value_goal_mix(self) -> GoalMix:
         return GoalMix(self.value_p_curgoal, self.value_p_trajgoal, self.value_p_randomgoal, self.value_geom_sample)
-
-    def resolve_alpha(self, dataset_name: str) -> float:
-        """OGBench's per-dataset alpha, from a dataset repo id or path; sets and returns ``self.alpha``."""
-        if self.alpha is None:
-            name = dataset_name.lower()
-            hits = [kind for kind in ALPHA_BY_DATASET if kind in name]
-            if len(hits) != 1:
-                raise ConfigError(
-                    f"gciql cannot tell OGBench's alpha from the dataset name {dataset_name!r} (it should name "
-                    f"exactly one of {sorted(ALPHA_BY_DATASET)}): pass --policy.alpha explicitly "
-                    f"(OGBench cube-single: {ALPHA_BY_DATASET})."
-                )
-            self.alpha = ALPHA_BY_DATASET[hits[0]]
-        return self.alpha

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
 
-from lerobot_near.baselines.goal_relabeling import GoalMix
-from lerobot_near.errors import ConfigError
-from lerobot_near.memory_fed_config import MemoryFedPolicyConfig
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
+from lerobot_near.policies.ogbench_common.goal_relabeling import GoalMix
 
 
 @dataclass

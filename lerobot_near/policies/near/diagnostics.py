@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from lerobot_near.checkpoints import load_policy
+from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.errors import ConfigError
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.datasets.cli import run_cli
-from lerobot_near.errors import ConfigError
 
 EPISODES_FILE = "episodes.json"
 HELD_OUT_FILE = "held_out.json"
@@ -64,7 +64,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     from lerobot.utils.random_utils import set_seed
 
     from lerobot_near.envs import OGBenchEnvConfig
-    from lerobot_near.modeling_near import NEaRPolicy
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     if not cfg.policy_path:
         raise ConfigError("--policy_path is required: a NEaR checkpoint folder (…/pretrained_model) or a hub repo id.")
@@ -83,7 +83,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     held_out = None
     if cfg.val_dataset_root:
-        from lerobot_near.held_out import held_out_errors
+        from lerobot_near.policies.near.held_out import held_out_errors
 
         held_out = held_out_errors(policy, pre, cfg.val_dataset_root)
         write_text_atomic(out_dir / HELD_OUT_FILE, json.dumps(held_out))

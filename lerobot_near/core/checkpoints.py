@@ -9,7 +9,7 @@ from pathlib import Path
 from safetensors import SafetensorError
 from safetensors.torch import load_model
 
-from lerobot_near.errors import CheckpointError
+from lerobot_near.core.errors import CheckpointError
 
 
 class StrictWeightsLoading:

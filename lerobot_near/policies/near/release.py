@@ -21,10 +21,10 @@ from pathlib import Path
 
 import torch
 
-from lerobot_near.checkpoints import load_policy
+from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.errors import ConfigError
 from lerobot_near.datasets.atomic import atomic_outputs, check_free, write_text_atomic
 from lerobot_near.datasets.cli import run_cli
-from lerobot_near.errors import ConfigError
 
 MODEL_CARD = "README.md"
 TRAIN_CONFIG = "train_config.json"
@@ -61,7 +61,7 @@ def is_release_folder(path: Path) -> bool:
 
 def inference_only(policy):
     """The same policy acting with the same weights (the EMA ones when EMA is on), without the EMA copy."""
-    from lerobot_near.modeling_near import NEaRPolicy
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     if not policy.config.use_ema:
         return policy
@@ -76,7 +76,7 @@ def inference_only(policy):
 
 
 def build_release(cfg: ReleaseConfig) -> Path:
-    from lerobot_near.modeling_near import NEaRPolicy
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
     check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
@@ -114,7 +114,7 @@ def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int
     """The first ``steps`` actions from each observation (held fixed), planning with a seeded RNG."""
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_near.modeling_near import NEaRPolicy
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     policy = load_policy(NEaRPolicy, str(folder))
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
@@ -192,7 +192,7 @@ def push_release(folder: Path, repo_id: str, private: bool = False) -> str:
     (create_repo, then upload_folder); the folder is loaded strictly first, so a broken one never goes up."""
     from huggingface_hub import HfApi
 
-    from lerobot_near.modeling_near import NEaRPolicy
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     if not is_release_folder(folder):
         raise FileNotFoundError(f"{folder} is not a release folder (config.json and README.md): build it first.")

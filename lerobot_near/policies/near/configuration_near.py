@@ -14,10 +14,9 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
-from .errors import ConfigError
-from .memory_fed_config import MemoryFedPolicyConfig
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
 
-OBS_GOAL = "observation.goal"
 ENERGY_HEADS = ("ae", "scalar")
 
 

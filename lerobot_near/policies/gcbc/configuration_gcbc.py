@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from lerobot.configs import PreTrainedConfig
 
-from lerobot_near.baselines.config_common import GoalConditionedBaselineConfig
+from lerobot_near.policies.ogbench_common.config_common import GoalConditionedBaselineConfig
 
 
 @PreTrainedConfig.register_subclass("gcbc")

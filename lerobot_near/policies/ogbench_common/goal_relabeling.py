@@ -23,9 +23,9 @@ from typing import Any
 import torch
 from lerobot.configs import NormalizationMode
 
-from lerobot_near.errors import ConfigError
-from lerobot_near.processor_near import state_normalizer
-from lerobot_near.state_memory import StateMemory
+from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.state_memory import StateMemory
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .energy import TrajectoryEnergy, boundary_mask, refine
+from lerobot_near.policies.near.energy import TrajectoryEnergy, boundary_mask, refine
 
 
 @dataclass

@@ -17,9 +17,9 @@ import numpy as np
 import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from .datasets.npz_format import state_dims
-from .planning import plan
-from .state_memory import StateMemory
+from lerobot_near.core.state_memory import StateMemory
+from lerobot_near.datasets.npz_format import state_dims
+from lerobot_near.policies.near.planning import plan
 
 # cube-single's state layout: the dims that decide what the arm does next.
 STATE_GROUPS = {

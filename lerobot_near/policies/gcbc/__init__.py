@@ -1,6 +1,6 @@
 """GCBC (goal-conditioned behaviour cloning), OGBench's reference baseline, as LeRobot policy ``gcbc``."""
 
-from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
-from lerobot_near.baselines.gcbc.processor_gcbc import make_gcbc_pre_post_processors
+from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
+from lerobot_near.policies.gcbc.processor_gcbc import make_gcbc_pre_post_processors
 
 __all__ = ["GCBCConfig", "make_gcbc_pre_post_processors"]

@@ -6,7 +6,6 @@ See ``configuration_gciql`` for the reference (OGBench ``impls/agents/gciql.py``
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -15,11 +14,11 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 from torch.func import functional_call
 
-from lerobot_near.baselines.gciql.configuration_gciql import GCIQLConfig
-from lerobot_near.baselines.goal_relabeling import goal_reward_and_mask
-from lerobot_near.baselines.networks import GaussianActor, GCValue, gaussian_log_prob
-from lerobot_near.baselines.policy_common import GoalConditionedActorMixin
-from lerobot_near.checkpoints import StrictWeightsLoading
+from lerobot_near.core.checkpoints import StrictWeightsLoading
+from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
+from lerobot_near.policies.ogbench_common.goal_relabeling import goal_reward_and_mask
+from lerobot_near.policies.ogbench_common.networks import GaussianActor, GCValue, gaussian_log_prob
+from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
 
 NUM_CRITICS = 2  # OGBench's ensemble size: the min of two critics curbs over-estimation
 AWR_MAX_WEIGHT = 100.0  # OGBench clips exp(alpha * advantage) here
@@ -38,9 +37,6 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
         self.critic = GCValue(2 * sd + ad, config.value_hidden_dims, config.layer_norm, ensemble=NUM_CRITICS)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor = GaussianActor(sd, sd, ad, config.actor_hidden_dims, const_std=config.const_std)
-        if dataset_meta is not None:
-            root = getattr(dataset_meta, "root", None)
-            config.resolve_alpha(f"{getattr(dataset_meta, 'repo_id', '')} {Path(root).name if root else ''}")
         self._init_training_goals(dataset_meta, dataset_stats)
 
     def get_optim_params(self):
@@ -60,8 +56,6 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
         cfg = self.config
-        if cfg.alpha is None:
-            raise ValueError("gciql needs alpha: pass --policy.alpha (cube-single: play 1.0, noisy 0.03).")
         state, action = batch[OBS_STATE], batch[ACTION]
         goals = self._goals_on(state.device)
         index = self._batch_index(batch)
@@ -70,7 +64,17 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
         actor_goal = goals.goal_states(goals.relabeler.sample(index, cfg.actor_goal_mix))
         next_state = goals.goal_states(goals.relabeler.next_index(index))
         reward, mask, success = goal_reward_and_mask(index, value_goal_index, cfg.gc_negative)
+        per_sample, logs = self.loss_terms(state, action, next_state, value_goal, actor_goal, reward, mask)
+        logs["goal_success"] = success.mean().item()
+        loss = per_sample.mean() if reduction == "mean" else per_sample
+        return loss, logs
 
+    def loss_terms(
+        self, state: Tensor, action: Tensor, next_state: Tensor, value_goal: Tensor, actor_goal: Tensor,
+        reward: Tensor, mask: Tensor,
+    ) -> tuple[Tensor, dict[str, float]]:  # fmt: skip
+        """OGBench's GCIQL losses (value + critic + actor) on an already relabelled batch, per sample."""
+        cfg = self.config
         # Value: expectile regression of V(s, g) on the target critics' min.
         with torch.no_grad():
             q_target = self.target_critic(state, value_goal, action).min(0).values
@@ -85,18 +89,15 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
         critic_loss = (q - td_target).pow(2).sum(0)
 
         actor_loss, actor_logs = self._actor_loss(state, actor_goal, action)
-        per_sample = value_loss + critic_loss + actor_loss
-        loss = per_sample.mean() if reduction == "mean" else per_sample
         logs = {
             "value_loss": value_loss.mean().item(),
             "critic_loss": critic_loss.mean().item(),
             "actor_loss": actor_loss.mean().item(),
             "v_mean": v.mean().item(),
             "q_mean": td_target.mean().item(),
-            "goal_success": success.mean().item(),
             **actor_logs,
         }
-        return loss, logs
+        return value_loss + critic_loss + actor_loss, logs
 
     def _actor_loss(self, state: Tensor, goal: Tensor, action: Tensor) -> tuple[Tensor, dict[str, float]]:
         cfg = self.config

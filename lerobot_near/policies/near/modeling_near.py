@@ -20,13 +20,14 @@ from lerobot.policies import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
-from .checkpoints import StrictWeightsLoading
-from .configuration_near import OBS_GOAL, NEaRConfig
-from .energy import TrajectoryEnergy, boundary_mask, refine
-from .inverse_dynamics import InverseDynamics
-from .planning import Plan, plan
-from .processor_near import state_normalizer
-from .state_memory import StateMemory
+from lerobot_near.core.checkpoints import StrictWeightsLoading
+from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.state_memory import StateMemory
+from lerobot_near.policies.near.configuration_near import NEaRConfig
+from lerobot_near.policies.near.energy import TrajectoryEnergy, boundary_mask, refine
+from lerobot_near.policies.near.inverse_dynamics import InverseDynamics
+from lerobot_near.policies.near.planning import Plan, plan
 
 logger = logging.getLogger(__name__)
 
@@ -154,8 +155,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                 f"NEaR expects single frames ({OBS_STATE} (B, D), {ACTION} (B, A)), got {tuple(state.shape)} "
                 f"and {tuple(action.shape)}: its observation/action delta indices must stay None."
             )
-        if not (torch.isfinite(state).all() and torch.isfinite(action).all()):
-            raise ValueError("NaN or inf in the training batch: check the dataset (lerobot-near-convert validates).")
         memory = self.memory = self.memory.to(state.device)
         index = batch["index"].to(state.device)
         b, device = state.shape[0], state.device
@@ -217,6 +216,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         self.plan_log: list[dict] = []
 
     def _inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Keys and shapes (free to check); NaN/inf are checked once, by the preprocessor's validator step,
+        since every such check is a host sync on a GPU."""
         if OBS_GOAL not in batch:
             raise ValueError(
                 f"NEaR plans toward a goal state but the batch has no '{OBS_GOAL}' (keys: {sorted(batch)}). "
@@ -229,8 +230,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                 f"NEaR expects {OBS_STATE} and {OBS_GOAL} of shape (B, {d}) (the checkpoint's state size), got "
                 f"{tuple(state.shape)} and {tuple(goal.shape)}."
             )
-        if not (torch.isfinite(state).all() and torch.isfinite(goal).all()):
-            raise ValueError(f"NaN or inf in {OBS_STATE} or {OBS_GOAL}: the env or processor produced bad values.")
         return state, goal
 
     def _prefix(self) -> Tensor:

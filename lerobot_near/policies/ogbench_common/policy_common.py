@@ -12,8 +12,8 @@ import torch
 from lerobot.utils.constants import OBS_STATE
 from torch import Tensor
 
-from lerobot_near.baselines.goal_relabeling import TrainingGoals
-from lerobot_near.configuration_near import OBS_GOAL
+from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.policies.ogbench_common.goal_relabeling import TrainingGoals
 
 
 class GoalConditionedActorMixin:

@@ -11,10 +11,10 @@ from lerobot.policies import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from lerobot_near.baselines.gcbc.configuration_gcbc import GCBCConfig
-from lerobot_near.baselines.networks import GaussianActor, gaussian_log_prob
-from lerobot_near.baselines.policy_common import GoalConditionedActorMixin
-from lerobot_near.checkpoints import StrictWeightsLoading
+from lerobot_near.core.checkpoints import StrictWeightsLoading
+from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
+from lerobot_near.policies.ogbench_common.networks import GaussianActor, gaussian_log_prob
+from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
 
 
 class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPolicy):
@@ -37,8 +37,12 @@ class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPoli
         goals = self._goals_on(state.device)
         index = self._batch_index(batch)
         goal = goals.goal_states(goals.relabeler.sample(index, self.config.actor_goal_mix))
-        mean, std = self.actor(state, goal)
-        log_prob = gaussian_log_prob(mean, std, action)
-        per_sample = -log_prob
+        per_sample, logs = self.loss_terms(state, goal, action)
         loss = per_sample.mean() if reduction == "mean" else per_sample
-        return loss, self._actor_logs(mean, std, action, log_prob)
+        return loss, logs
+
+    def loss_terms(self, state: Tensor, actor_goal: Tensor, action: Tensor) -> tuple[Tensor, dict[str, float]]:
+        """OGBench's GCBC actor loss on an already relabelled batch, per sample: -log pi(a | s, g)."""
+        mean, std = self.actor(state, actor_goal)
+        log_prob = gaussian_log_prob(mean, std, action)
+        return -log_prob, self._actor_logs(mean, std, action, log_prob)

@@ -1,0 +1,17 @@
+"""The policies this plugin registers with LeRobot: ``near`` and OGBench's goal-conditioned baselines
+``gcbc`` and ``gciql``, for side-by-side runs. Each lives in its own package (``configuration_*``,
+``modeling_*``, ``processor_*``); all of them stand on ``lerobot_near.core``.
+"""
+
+from lerobot_near.policies.gcbc import GCBCConfig, make_gcbc_pre_post_processors
+from lerobot_near.policies.gciql import GCIQLConfig, make_gciql_pre_post_processors
+from lerobot_near.policies.near import NEaRConfig, make_near_pre_post_processors
+
+__all__ = [
+    "GCBCConfig",
+    "GCIQLConfig",
+    "NEaRConfig",
+    "make_gcbc_pre_post_processors",
+    "make_gciql_pre_post_processors",
+    "make_near_pre_post_processors",
+]
