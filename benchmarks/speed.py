@@ -1,7 +1,7 @@
 """NEaR speed figures: training step time and samples/s, planning latency per replanning call and per env step.
 
-    python benchmarks/speed.py                       # default config, batch 256
-    python benchmarks/speed.py --batch_size=64 --policy.horizon=12 ...
+    python -m benchmarks.speed                       # default config, batch 256
+    python -m benchmarks.speed --batch_size=64 --policy.horizon=12 ...
 
 Synthetic states stand in for the dataset (speed does not depend on their values); the data-loading share of
 a real run is measured from lerobot-train's own `data_s` / `updt_s` log (see benchmarks/README.md).

@@ -1,6 +1,6 @@
 """Sweep NEaR's inference knobs on trained checkpoints: no retraining, one lerobot-eval per setting.
 
-    python benchmarks/sweep_inference.py \\
+    python -m benchmarks.sweep_inference \\
         --policy_paths=benchmarks/results/cpu/runs/near_play_seed0/train/checkpoints/last/pretrained_model \\
         --settings="K=4:--policy.n_action_steps=4" "K=8:--policy.n_action_steps=8" \\
                    "T=3:--policy.num_inference_refine_steps=3" --n_episodes=10 --out=benchmarks/results/sweep
@@ -16,13 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from run_benchmark import evaluate, subprocess_env  # noqa: E402
-
-from lerobot_near.datasets.atomic import write_text_atomic  # noqa: E402
+from benchmarks.common import evaluate, subprocess_env
+from lerobot_near.datasets.atomic import write_text_atomic
 
 
 def parse_setting(text: str) -> tuple[str, tuple[str, ...]]:

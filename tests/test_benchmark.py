@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
+import argparse
 import json
-import sys
+import shutil
 from pathlib import Path
 
-from lerobot_near import hardware
+import pytest
 
-ROOT = Path(__file__).parents[1]
-spec = importlib.util.spec_from_file_location("run_benchmark", ROOT / "benchmarks" / "run_benchmark.py")
-bench = importlib.util.module_from_spec(spec)
-sys.modules["run_benchmark"] = bench  # dataclasses look their module up
-spec.loader.exec_module(bench)
+from benchmarks import common, report, run_benchmark, stages
+from lerobot_near import hardware
 
 LINE = (
     "INFO 2026-12-13 10:32:19 ot_train.py:641 step:1K smpl:320 ep:2 epch:0.40 loss:1.182 grdn:2.667 lr:2.1e-04 "
@@ -24,12 +21,12 @@ LINE = (
 def test_parse_lerobot_train_log(tmp_path):
     log = tmp_path / "train.log"
     log.write_text("noise\n" + LINE + "\nTraining: 10%\n")
-    (point,) = bench.parse_train_log(log)
+    (point,) = common.parse_train_log(log)
     assert point["step"] == 1000 and point["loss"] == 1.182
     assert point["updt_s"] == 0.587 and point["data_s"] == 0.006
     assert point["near_loss"] == 0.732 and point["energy_drop"] == 170.67
     log.write_text(LINE + "\n" + LINE + "\n")
-    assert [p["step"] for p in bench.parse_train_log(log, log_freq=600)] == [600, 1200]  # "1K" is rounded
+    assert [p["step"] for p in common.parse_train_log(log, log_freq=600)] == [600, 1200]  # "1K" is rounded
 
 
 def _held_out(id_r2: float, plan_r2: float) -> dict:
@@ -46,7 +43,7 @@ def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[fl
     if held_out:
         result["held_out"] = held_out
     result["tag"], result["revision"] = tag, "0123456789abcdef"
-    bench.publish_result(result, out)
+    report.publish_result(result, out)
 
 
 def test_report_aggregates_seeds_beside_the_references(tmp_path):
@@ -54,7 +51,7 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0], held_out=_held_out(0.8, 0.6))
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
     _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="-cube")
-    bench.write_report(tmp_path, "smoke", bench.BUDGETS["smoke"])
+    report.write_report(tmp_path, "smoke", run_benchmark.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
     assert "| 2 | 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
@@ -79,7 +76,7 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     _fake_run(tmp_path, "near", "noisy", 0, [50] * 5, goal_dims=[19, 20, 21])
     _fake_run(tmp_path, "near", "noisy", 0, [90] * 5, goal_dims=[19, 20, 21], tag="-fp32")
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["near-fp32_noisy_seed0.json", "near_noisy_seed0.json"]
-    bench.write_report(tmp_path, "cpu-1h", bench.BUDGETS["cpu-1h"])
+    report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
     rows = [line for line in (tmp_path / "results.md").read_text().splitlines() if line.startswith("| near")]
     assert len(rows) == 2 and any("**90**" in r for r in rows) and any("**50**" in r for r in rows)
     assert all(r.endswith("| 01234567 |") for r in rows)
@@ -90,3 +87,51 @@ def test_bf16_only_where_the_cpu_has_native_bf16():
     assert hardware.native_bf16({"cpu_flags": ["avx2", "avx512_bf16"]}) and hardware.native_bf16({"cpu_flags": ["amx_bf16"]})
     info = hardware.machine_info()
     assert info["cores"] >= 1 and set(info["cpu_flags"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+
+
+def _finished_run_dir(run_dir: Path, steps: int = 20) -> None:
+    """What the stages leave behind, written by hand: calibration, training record, checkpoints, evaluations."""
+    run_dir.mkdir(parents=True)
+    (run_dir / "calibration.json").write_text(json.dumps({"steps": steps, "s_per_step": 1.0, "probe_steps": 60, "train_seconds": 20}))
+    (run_dir / "train.json").write_text(json.dumps({"steps": steps, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0, "log": []}))
+    for step in (10, steps):
+        (run_dir / "train" / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+        info = {"per_task": [{"task_id": t, "metrics": {"successes": [t % 2 == 0]}} for t in range(1, 6)],
+                "overall": {"pc_success": 40.0, "eval_s": 1.0}}  # fmt: skip
+        (run_dir / "eval" / f"step_{step}").mkdir(parents=True)
+        (run_dir / "eval" / f"step_{step}" / "eval_info.json").write_text(json.dumps(info))
+    last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
+    last.mkdir(parents=True)
+    (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21]}))
+
+
+def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path, monkeypatch):
+    commands = []
+    for module in (stages, common):  # every command a stage would start
+        monkeypatch.setattr(module, "run", lambda cmd, log, env=None: commands.append(cmd))
+    args = argparse.Namespace(
+        device="cpu", use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+    budget = run_benchmark.BUDGETS["cpu-1h"]
+    run_dir = tmp_path / "runs" / "near_play_seed0"
+    _finished_run_dir(run_dir)
+    run = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "data" / "x"), run_dir, args, {})
+    result = run.result()
+    assert commands == []  # nothing ran: every stage found its output
+    assert result["steps"] == 20 and result["final"]["overall"] == 40.0 and result["train_wall_s"] == 21.0
+    assert [c["step"] for c in result["curve"]] == [10, 20] and (run_dir / "result.json").exists()
+    # --rerun=evaluate: the evaluations (and the result built from them) go, and only lerobot-eval runs again
+    assert run.outputs("evaluate") == [run_dir / "eval", run_dir / "result.json"]
+    for path in run.outputs("evaluate"):
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
+        run.result()
+    assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval")
+
+
+def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        run_benchmark.main(["--stages=report", "--rerun=evalute", f"--report_dir={tmp_path}"])
+    assert "unknown stage(s) ['evalute']" in capsys.readouterr().err

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -11,6 +10,8 @@ from pathlib import Path
 
 import pytest
 from safetensors.torch import load_file
+
+from benchmarks import sweep_inference as sweep
 
 BIN = Path(sys.executable).parent
 TINY = ["--policy.horizon=6", "--policy.state_stride=2", "--policy.dim_model=32", "--policy.n_layers=1",
@@ -60,7 +61,6 @@ def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
     assert info["overall"]["n_episodes"] == 5
 
     # benchmarks/sweep_inference.py: inference knobs swept through lerobot-eval on the same checkpoint
-    sweep = _load_sweep()
     with pytest.raises(RuntimeError, match="n_action_steps must be >= 1"):  # the flags reach the policy config
         sweep.main([f"--policy_paths={ckpt}", "--settings", "bad:--policy.n_action_steps=0 --env.episode_length=4",
                     "--n_episodes=1", f"--out={tmp_path / 'sweep_bad'}"])  # fmt: skip
@@ -73,17 +73,7 @@ def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
     assert "| K=1 | `--policy.n_action_steps=1 --env.episode_length=4` |" in table
 
 
-def _load_sweep():
-    bench_dir = Path(__file__).parents[1] / "benchmarks"
-    sys.path.insert(0, str(bench_dir))
-    spec = importlib.util.spec_from_file_location("sweep_inference", bench_dir / "sweep_inference.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_sweep_settings_are_validated():
-    sweep = _load_sweep()
     assert sweep.parse_setting("K=8:--policy.n_action_steps=8 --env.episode_length=50") == (
         "K=8", ("--policy.n_action_steps=8", "--env.episode_length=50"))
     assert sweep.parse_setting("default:") == ("default", ())

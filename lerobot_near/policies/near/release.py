@@ -181,7 +181,7 @@ def model_card(config, result: dict | None, name: str) -> str:
             + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
             f"{result.get('threads') or 'default'} torch thread(s), bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
             f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}.",
-            f"- Reproduce: `python benchmarks/run_benchmark.py --budget={result.get('budget', 'cpu-1h')} "
+            f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
             f"--datasets={dataset} --methods=near --seeds={result['seed']}`",
         ]
     return "\n".join(lines) + "\n"

@@ -1,0 +1,1 @@
+"""Benchmarks of lerobot-near: python -m benchmarks.<script> from the repository root."""

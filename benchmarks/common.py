@@ -1,0 +1,105 @@
+"""What every benchmark script shares: how commands run (environment, logs, errors), LeRobot's training log,
+checkpoints on disk and one lerobot-eval call."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def subprocess_env(threads: int = 0) -> dict:
+    """The environment of every command the benchmark runs: headless GL, offline hub, no wandb."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    if threads:
+        env["OMP_NUM_THREADS"] = str(threads)
+    return env
+
+
+def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
+    """Run a command, teeing its output to ``log``; fail loudly with the log's tail."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    print(f"$ {' '.join(cmd)}", flush=True)
+    with open(log, "w") as f:
+        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+    if proc.returncode:
+        text = log.read_text()
+        # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
+        causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
+        raise RuntimeError(
+            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
+        )
+
+
+LOG_LINE = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)")
+
+
+def parse_train_log(log: Path, log_freq: int | None = None) -> list[dict]:
+    """LeRobot's periodic training log lines: time, step, loss, update and data-loading seconds, extras.
+
+    LeRobot rounds the printed step (``step:1K`` from 1000 to 1999); with ``log_freq`` the i-th line is
+    taken as step i * log_freq instead.
+    """
+    points = []
+    for line in log.read_text().splitlines():
+        m = LOG_LINE.search(line)
+        if not m:
+            continue
+        stamp, step, loss, updt, data, rest = m.groups()
+        point = {
+            "time": datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S").timestamp(),
+            "step": (len(points) + 1) * log_freq if log_freq else _number(step),
+            "loss": float(loss), "updt_s": float(updt), "data_s": float(data),
+        }  # fmt: skip
+        for key, value in re.findall(r"(\w+):(-?[\d.e+-]+)", rest):
+            if key in ("near_loss", "action_loss", "energy_drop", "step_size", "critic_loss", "actor_loss"):
+                point[key] = float(value)
+        points.append(point)
+    return points
+
+
+def _number(text: str) -> int:
+    """LeRobot prints big numbers as 1K, 2M."""
+    scale = {"K": 1e3, "M": 1e6, "B": 1e9}.get(text[-1], 1)
+    return int(float(text.rstrip("KMB")) * scale)
+
+
+def checkpoints(train_dir: Path) -> dict[int, Path]:
+    """Saved checkpoints by training step (LeRobot names them 000500/, 001000/, ...)."""
+    ckpts = train_dir / "checkpoints"
+    found = (p for p in ckpts.iterdir() if p.name.isdigit()) if ckpts.exists() else ()
+    return dict(sorted((int(p.name), p / "pretrained_model") for p in found))
+
+
+def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = ()) -> dict:
+    """lerobot-eval on the five cube-single tasks (cached in ``out``); ``extra_args`` e.g. policy overrides."""
+    info_path = out / "eval_info.json"
+    if not info_path.exists():
+        if out.exists():
+            shutil.rmtree(out)
+        cmd = [
+            str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}", "--env.type=ogbench",
+            "--env.task=cube-single-v0", "--env.render_goal=false", "--env.video=false",
+            f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}", *extra_args,
+        ]  # fmt: skip
+        run(cmd, out.parent / f"{out.name}.log", env)
+    info = json.loads(info_path.read_text())
+    # string keys, as they come back from result.json
+    per_task = {str(t["task_id"]): 100 * float(np.mean(t["metrics"]["successes"])) for t in info["per_task"]}
+    return {"per_task": per_task, "overall": float(info["overall"]["pc_success"]), "eval_s": info["overall"].get("eval_s")}
+
+
+def git_revision() -> str:
+    proc = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT)
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=ROOT)
+    return proc.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if proc.returncode == 0 else "unknown"

@@ -1,0 +1,172 @@
+"""The benchmark's report: one committed result file per run under benchmarks/reports/<budget>/runs/, and the
+tables (results.md, results.json) and figures rebuilt from all of them, so runs from several sessions and
+checkouts add up into one table."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from lerobot_near.datasets.atomic import write_text_atomic
+
+if TYPE_CHECKING:
+    from benchmarks.run_benchmark import Budget
+
+DATASETS = ("play", "noisy")
+METHODS = ("near", "gcbc", "gciql")
+# Published success (%) on cube-single, OGBench protocol (8 seeds); see ../shared/reference/ogbench.md.
+REFERENCES = {
+    "GCBC (OGBench)": {"play": "6 ± 2", "noisy": "8 ± 3"},
+    "GCIVL (OGBench)": {"play": "53 ± 4", "noisy": "71 ± 9"},
+    "GCIQL (OGBench)": {"play": "68 ± 6", "noisy": "99 ± 1"},
+    "NEaR (paper)": {"play": "93 ± 2", "noisy": "98 ± 1"},
+}
+
+
+def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
+    return f"{method}{tag}_{dataset}_seed{seed}"
+
+
+def _mean_std(values: list[float]) -> str:
+    if not values:
+        return "–"
+    if len(values) == 1:
+        return f"{values[0]:.0f}"
+    return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
+
+
+def _row_label(method: str, goal_dims: tuple[int, ...] | None) -> str:
+    """NEaR rows name their goal dims, the variant that matters most on OGBench goals."""
+    if not method.startswith("near"):
+        return f"{method} (this repo)"
+    return f"{method} (this repo goal: all dims)" if goal_dims is None else f"{method} (this repo goal dims {list(goal_dims)})"
+
+
+def publish_result(result: dict, report_dir: Path) -> Path:
+    """A finished run's small result file, committed under benchmarks/reports/<budget>/runs/: the report is
+    rebuilt from all of them, so runs made in different sessions (and checkouts) add up into one table."""
+    path = report_dir / "runs" / f"{run_name(result['method'], result['dataset'], result['seed'], result.get('tag', ''))}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(result, indent=1))
+    return path
+
+
+def training_minutes(result: dict) -> float | None:
+    """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line."""
+    log = result.get("train_log") or []
+    if len(log) < 2 or log[-1]["step"] == log[0]["step"]:
+        return None
+    per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
+    return per_step * result["steps"] / 60
+
+
+def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
+    results = [json.loads(p.read_text()) for p in sorted(report_dir.glob("runs/*.json"))]
+    by = {}
+    for r in results:
+        if r["final"]:
+            dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
+            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims), []).append(r)
+    lines = [
+        f"# cube-single benchmark, budget `{budget_name}`",
+        "",
+        f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles (official: 1000). "
+        f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
+        f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds.",
+        "",
+        "| method | dataset | steps × batch | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | revision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    summary = {}
+    def order(item):
+        (method, dataset, dims), runs = item
+        return DATASETS.index(dataset), METHODS.index(runs[0]["method"]), method, str(dims)
+
+    for (method, dataset, dims), runs in sorted(by.items(), key=order):
+        tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
+        overall = [r["final"]["overall"] for r in runs]
+        sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
+        share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
+        speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
+        steps = sorted({r["steps"] for r in runs})
+        steps_text = str(steps[0]) if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
+        minutes = [m for m in map(training_minutes, runs) if m]
+        revisions = ", ".join(sorted({r.get("revision", "?")[:8] for r in runs}))
+        head = (f"| {_row_label(method, dims)} | {dataset} | {steps_text} × {runs[0]['batch_size']} | "
+                f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
+        lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
+        key = f"{method}/{dataset}"
+        key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
+        summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
+    held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), str(kv[0][2])))
+            if all(r.get("held_out") for r in runs)]  # fmt: skip
+    if held:
+        j_max = max(int(j) for j in held[0][1][0]["held_out"]["inverse_dynamics_r2_mean"])
+        lines += [
+            "", "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
+            "target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
+            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: all varying dims |",
+            "|---|---|---|---|---|---|---|---|",
+        ]  # fmt: skip
+        for (method, dataset, dims), runs in held:
+            h = [r["held_out"] for r in runs]
+            idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
+            plan = [f"{np.mean([x['plan_next_token_r2'][k] for x in h]):.2f}" for k in ("effector_xyz", "gripper", "cube_xyz", "all_varying_dims")]
+            lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
+    lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
+              "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]
+    figures = make_figures(report_dir, results)
+    if figures:
+        lines += ["", "Figures: " + ", ".join(f"`{f.relative_to(report_dir)}`" for f in figures)]
+    write_text_atomic(report_dir / "results.md", "\n".join(lines) + "\n")
+    write_text_atomic(report_dir / "results.json", json.dumps({"budget": budget_name, "config": asdict(budget), "summary": summary}, indent=1))
+    print("\n".join(lines))
+
+
+def make_figures(out: Path, results: list[dict]) -> list[Path]:
+    import matplotlib
+
+    from lerobot_near.policies.near.diagnostics import plot_success_length_cdf
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = []
+    diag = [json.loads(Path(r["diagnose"]).read_text()) for r in results if r.get("diagnose") and Path(r["diagnose"]).exists()]
+    if diag:
+        for d in diag:
+            d["label"] = f"NEaR trained on {d['label']}"
+        path = out / "fig3_success_length_cdf.png"
+        plot_success_length_cdf(diag, path)
+        figures.append(path)
+    curves = [r for r in results if r["curve"]]
+    if curves:
+        fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+        for r in curves:
+            label = f"{r['method']} {r['dataset']} s{r['seed']}"
+            steps = [c["step"] for c in r["curve"]]
+            axes[0].plot(steps, [c["overall"] for c in r["curve"]], "-o", label=label)
+            if r["train_log"]:
+                t0 = r["train_log"][0]["time"]
+                log_steps = {p["step"]: p["time"] - t0 for p in r["train_log"]}
+                wall = [np.interp(s, list(log_steps), list(log_steps.values())) / 60 for s in steps]
+                axes[1].plot(wall, [c["overall"] for c in r["curve"]], "-o", label=label)
+                key = "near_loss" if r["method"] == "near" else "loss"
+                axes[2].plot([p["step"] for p in r["train_log"]], [p.get(key, p["loss"]) for p in r["train_log"]], label=f"{label} ({key})")
+        axes[0].set(xlabel="training step", ylabel="success (%)", title="success vs steps")
+        axes[1].set(xlabel="training wall-clock (min)", ylabel="success (%)", title="success vs time")
+        axes[2].set(xlabel="training step", ylabel="training loss", title="loss (NEaR: L_NEaR)", yscale="log")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out / "learning_curve.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        figures.append(path)
+    return figures

@@ -1,0 +1,213 @@
+"""The benchmark's stages for one (method, dataset, seed): each writes one output file, and one rule caches
+them all: a stage whose output file exists is done (``--rerun=<stage>`` deletes it first).
+
+    data        <data_dir>/lerobot/<dataset>/meta/info.json   (shared by every run on that dataset)
+    calibrate   <run>/calibration.json    step count that fills the budget's wall-clock (wall-clock budgets)
+    train       <run>/train.json          lerobot-train: steps, wall-clock, peak memory, the parsed log
+    evaluate    <run>/eval/step_<N>/eval_info.json per checkpoint (lerobot-eval on the five tasks)
+    diagnose    <run>/diagnose/episodes.json  (NEaR: lerobot-near-diagnose rollouts for Figs. 3-5)
+    held_out    <run>/held_out/held_out.json  (NEaR: planner / inverse-model R² on the val split)
+    result      <run>/result.json         everything above in one record, the file the report is built from
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
+from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.hardware import machine_info
+
+STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
+# The smoke budget's tiny NEaR model flags do not apply to the baselines.
+BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
+
+
+def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, Path]:
+    """Stage ``data``: a LeRobotDataset for `name`, the official files if OGBench's cache has them (at 1000
+    episodes), else collected with OGBench's oracles at the budget's size."""
+    official = Path("~/.ogbench/data").expanduser() / f"cube-single-{name}-v0.npz"
+    tag = "official" if official.exists() and budget.train_episodes >= 1000 else f"{budget.train_episodes}ep"
+    repo_id = f"local/cube-single-{name}-{tag}"
+    root = data_dir / "lerobot" / f"cube-single-{name}-{tag}"
+    if (root / "meta" / "info.json").exists():
+        return repo_id, root
+    log = data_dir / "logs" / f"{name}-{tag}.log"
+    if tag == "official":
+        cmd = [str(BIN / "lerobot-near-convert"), f"--npz_path={official}", f"--repo_id={repo_id}", f"--root={root}"]
+    else:
+        cmd = [
+            str(BIN / "lerobot-near-collect"), f"--dataset_type={name}", f"--num_episodes={budget.train_episodes}",
+            f"--num_val_episodes={budget.val_episodes}", f"--episode_length={budget.episode_length}",
+            f"--save_path={data_dir / 'npz' / f'cube-single-{name}-{tag}.npz'}", "--overwrite=true",
+            "--convert=true", f"--repo_id={repo_id}", f"--root={root}",
+        ]  # fmt: skip
+    run(cmd, log, env)
+    return repo_id, root
+
+
+@dataclass
+class Run:
+    """One (method, dataset, seed) of a budget, and where its stages write."""
+
+    method: str
+    dataset: str
+    seed: int
+    budget: object  # run_benchmark.Budget
+    data: tuple[str, Path]
+    run_dir: Path
+    args: object  # the parsed command line
+    env: dict
+
+    @property
+    def last_checkpoint(self) -> Path:
+        return self.run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
+
+    def outputs(self, stage: str) -> list[Path]:
+        """What ``--rerun=<stage>`` deletes (the result always goes with it: it is built from the others)."""
+        d = self.run_dir
+        paths = {"calibrate": [d / "calibration.json"], "train": [d / "train.json", d / "train"],
+                 "evaluate": [d / "eval"], "diagnose": [d / "diagnose"], "held_out": [d / "held_out"],
+                 "result": []}[stage]  # fmt: skip
+        return [*paths, d / "result.json"]
+
+    def train_command(self, steps: int, train_dir: Path, log_freq: int, save_freq: int) -> list[str]:
+        repo_id, root = self.data
+        cfg = ROOT / "configs" / f"{self.method}_cube_single_{self.dataset}.json"
+        cmd = [
+            str(BIN / "lerobot-train"), f"--config_path={cfg}", f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={root}", f"--policy.device={self.args.device}", f"--steps={steps}",
+            f"--batch_size={self.budget.batch_size[self.method]}", f"--save_freq={save_freq}",
+            f"--log_freq={log_freq}", f"--seed={1000 + self.seed}", f"--output_dir={train_dir}",
+            f"--policy.use_amp={str(self.args.use_amp).lower()}",
+        ]  # fmt: skip
+        if self.method not in BASELINE_SKIPS_EXTRA:
+            cmd += self.budget.extra_train_args
+        return cmd + list(self.args.train_args)
+
+    # --- stages ---------------------------------------------------------------------------------------------
+    def calibrate(self) -> dict | None:
+        """The step count that fills ``budget.train_seconds``: a short lerobot-train with the run's own
+        settings (data, batch, dtype, threads, machine load), timed by LeRobot's per-step log."""
+        if not self.budget.train_seconds:
+            return None
+        path = self.run_dir / "calibration.json"
+        if path.exists():
+            return json.loads(path.read_text())
+        probe_steps, log_freq = 60, 20
+        probe_dir = self.run_dir / "calibration"
+        if probe_dir.exists():
+            shutil.rmtree(probe_dir)
+        log = self.run_dir / "calibration.log"
+        run(self.train_command(probe_steps, probe_dir, log_freq, probe_steps), log, self.env)
+        points = parse_train_log(log, log_freq)
+        if not points:
+            raise RuntimeError(f"calibration of {self.run_dir.name} logged no step times: see {log}")
+        s_per_step = float(np.median([p["updt_s"] + p["data_s"] for p in points[1:] or points]))  # 1st: warm-up
+        steps = int(min(self.budget.train_seconds / s_per_step, self.budget.steps[self.method]))
+        shutil.rmtree(probe_dir)
+        calibration = {"probe_steps": probe_steps, "s_per_step": s_per_step, "steps": steps,
+                       "train_seconds": self.budget.train_seconds}  # fmt: skip
+        write_text_atomic(path, json.dumps(calibration))
+        return calibration
+
+    def train(self, steps: int) -> dict:
+        path = self.run_dir / "train.json"
+        if path.exists():
+            return json.loads(path.read_text())
+        train_dir, log = self.run_dir / "train", self.run_dir / "train.log"
+        log_freq = max(min(steps // 20, 200), 1)
+        legacy_wall = self.run_dir / "train_wall_s.txt"  # runs finished before the stages had files of their own
+        if legacy_wall.exists() and steps in checkpoints(train_dir):
+            rss = self.run_dir / "train_peak_rss_mb.txt"
+            record = {"steps": steps, "log_freq": log_freq, "wall_s": float(legacy_wall.read_text()),
+                      "peak_rss_mb": float(rss.read_text()) if rss.exists() else None, "log": parse_train_log(log, log_freq)}  # fmt: skip
+            write_text_atomic(path, json.dumps(record))
+            return record
+        if train_dir.exists():  # an interrupted run: LeRobot refuses an existing output dir
+            shutil.rmtree(train_dir)
+        save_freq = max(steps // self.budget.checkpoints, 1)
+        start = time.time()
+        run(self.train_command(steps, train_dir, log_freq, save_freq), log, self.env)
+        record = {
+            "steps": steps, "log_freq": log_freq, "wall_s": time.time() - start,
+            # the largest child so far: the training process, unless an earlier run of this invocation was larger
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+            "log": parse_train_log(log, log_freq),
+        }  # fmt: skip
+        write_text_atomic(path, json.dumps(record))
+        return record
+
+    def evaluate(self, steps: int) -> list[dict]:
+        """Every saved checkpoint: the final one with the budget's episodes, the others for the curve."""
+        curve = []
+        for step, ckpt in checkpoints(self.run_dir / "train").items():
+            episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
+            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env)
+            curve.append({"step": step, "episodes_per_task": episodes, **res})
+        return curve
+
+    def diagnose(self) -> str | None:
+        if self.method != "near" or not self.budget.diagnose_episodes:
+            return None
+        out = self.run_dir / "diagnose"
+        if not (out / "episodes.json").exists():
+            cmd = [
+                str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}",
+                f"--n_episodes={self.budget.diagnose_episodes}", f"--output_dir={out}", f"--label={self.dataset}",
+                f"--device={self.args.device}",
+            ]  # fmt: skip
+            run(cmd, self.run_dir / "diagnose.log", self.env)
+        return str(out / "episodes.json")
+
+    def held_out(self) -> dict | None:
+        """NEaR only: the planner's and the inverse model's errors on the val split."""
+        root = self.data[1]
+        val_root = root.parent / f"{root.name}-val"
+        if self.method != "near" or not (val_root / "meta" / "info.json").exists():
+            return None
+        out = self.run_dir / "held_out"
+        if not (out / "held_out.json").exists():
+            cmd = [
+                str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}", "--n_episodes=0",
+                f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={self.args.device}",
+            ]  # fmt: skip
+            run(cmd, self.run_dir / "held_out.log", self.env)
+        return json.loads((out / "held_out.json").read_text())
+
+    def result(self) -> dict:
+        """All stages, then their outputs in one record (``result.json``)."""
+        path = self.run_dir / "result.json"
+        if path.exists():
+            return json.loads(path.read_text())
+        calibration = self.calibrate()
+        train = self.train(calibration["steps"] if calibration else self.budget.steps[self.method])
+        steps, log_points = train["steps"], train["log"]
+        curve = self.evaluate(steps)
+        speed = {}
+        if log_points:
+            step_s = np.array([p["updt_s"] + p["data_s"] for p in log_points[1:] or log_points])
+            data_s = np.array([p["data_s"] for p in log_points[1:] or log_points])
+            speed = {"s_per_step": float(np.median(step_s)),
+                     "samples_per_s": self.budget.batch_size[self.method] / float(np.median(step_s)),
+                     "data_loading_share": float(np.sum(data_s) / np.sum(step_s))}  # fmt: skip
+        policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
+        args = self.args
+        result = {
+            "method": self.method, "dataset": self.dataset, "seed": self.seed, "goal_dims": policy_cfg.get("goal_dims"),
+            "steps": steps, "batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
+            "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
+            "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
+            "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
+            "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
+            "train_args": list(args.train_args),
+        }  # fmt: skip
+        write_text_atomic(path, json.dumps(result))
+        return result
