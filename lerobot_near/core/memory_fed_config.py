@@ -7,11 +7,26 @@ none asks LeRobot for delta windows, and all need a state input and an action ou
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 
+@dataclass
 class MemoryFedPolicyConfig:
-    """Mixin placed before ``PreTrainedConfig`` in a policy config's bases."""
+    """Mixin placed before ``PreTrainedConfig`` in a policy config's bases: the contract, and the fields every
+    policy here has (a policy redefines a field to change its default)."""
+
+    # Added to each state std, (s - mean) / (std + floor), so near-constant dims (a wrist joint, the cube
+    # quaternion) do not explode; it is the normalizers' eps, so it survives fine-tuning.
+    state_std_floor: float = 1e-2
+    # The optimizer preset's basics (each policy's get_optimizer_preset builds its optimizer from them).
+    optimizer_lr: float = 3e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    # 0 disables clipping (LeRobot then only logs the grad norm).
+    optimizer_grad_clip_norm: float = 0.0
+    # Runs without a hub repo id must work: upload is opt-in.
+    push_to_hub: bool = False
 
     @property
     def state_dim(self) -> int:

@@ -5,6 +5,19 @@ Token k of a planning window holds the state at env time ``t + (k - (P - 1)) * s
 ``P - 1`` is the current state), one goal token ``t_g`` is fixed to the goal state, and every other token
 is free (refined). The paper gives no hyperparameters; the defaults follow the measured starting point in
 the project's method notes (IRED/EBT-style energy, Diffusion-Veteran-style strided state tokens).
+
+Departures from the paper's description (measured effects: README "Departures", benchmarks/reports/):
+
+* ``energy_head="ae"``: E = 0.5 ||s - f(s; M)||^2, a scalar energy built from a denoiser's output, instead of a
+  linear scalar head (``"scalar"``, kept as an option): O(1) gradients at initialisation, bounded below.
+* ``goal_dims``: the shipped cube-single configs clamp only the cube position of the goal, not all 28 dims,
+  since OGBench's goal states carry a random arm pose that the task does not ask for.
+* ``pure_noise_prob``: a share of training samples starts from pure noise (alpha = 0), the state inference
+  starts from; the logit-normal alone almost never draws it.
+* ``n_action_steps = state_stride``: replanning as the plan's next token is reached.
+* ``use_ema``: planning and acting with an average of the weights; ``learnable_step_size``: eta is learnt.
+* Strided tokens (``state_stride``): a token every 8 env steps, so 16 tokens cover 120 steps.
+* The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
 from __future__ import annotations
@@ -102,21 +115,15 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # Added to each state std, (s - mean) / (std + floor), so near-constant dims (a wrist joint, the cube
-    # quaternion) do not explode; it is the normalizers' eps, so it survives fine-tuning.
-    state_std_floor: float = 1e-2
+    # (state_std_floor, optimizer_lr/betas and push_to_hub=False come from MemoryFedPolicyConfig.)
 
     # --- Optimizer / scheduler presets (used unless --use_policy_training_preset=false) ---------------
-    optimizer_lr: float = 3e-4
-    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    # AdamW with clipping, cosine decay after a warm-up (the second-order step's gradients are spiky early).
     optimizer_weight_decay: float = 0.01
     optimizer_grad_clip_norm: float = 1.0
     scheduler_warmup_steps: int = 500
     scheduler_decay_steps: int = 100_000
     scheduler_decay_lr: float = 3e-5
-
-    # Runs without a hub repo id must work: upload is opt-in.
-    push_to_hub: bool = False
 
     def __post_init__(self):
         super().__post_init__()

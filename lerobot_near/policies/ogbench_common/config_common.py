@@ -44,17 +44,8 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # Normalizer eps, (s - mean) / (std + floor) as NEaR's; matters only with MEAN_STD (near-constant dims).
-    state_std_floor: float = 1e-2
-
-    # --- Optimizer (OGBench: optax.adam(3e-4), no weight decay, no clipping, no schedule) -------------------
-    optimizer_lr: float = 3e-4
-    optimizer_betas: tuple[float, float] = (0.9, 0.999)
-    # 0 disables clipping (LeRobot then only logs the grad norm).
-    optimizer_grad_clip_norm: float = 0.0
-
-    # Runs without a hub repo id must work: upload is opt-in.
-    push_to_hub: bool = False
+    # Optimizer: OGBench's optax.adam(3e-4), no weight decay, no clipping, no schedule: MemoryFedPolicyConfig's
+    # defaults (state_std_floor, optimizer_lr/betas/grad_clip_norm, push_to_hub=False) as they are.
 
     def __post_init__(self):
         super().__post_init__()
