@@ -157,7 +157,8 @@ def model_card(config, result: dict | None, name: str) -> str:
         "",
         f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, horizon {config.horizon}, "
         f"stride {config.state_stride}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
-        f"{config.n_action_steps} steps; weights: the training run's EMA average.",
+        f"{config.n_action_steps} steps; weights: the training run's EMA average. It plans in fp32 by default; on a "
+        "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
     if result:
         final = result["final"]
@@ -166,7 +167,8 @@ def model_card(config, result: dict | None, name: str) -> str:
         tasks = " | ".join(f"{final['per_task'][str(t)]:.0f}" for t in range(1, 6))
         lines += [
             "",
-            f"## Success (OGBench protocol, {final.get('episodes_per_task', '?')} episodes per task)",
+            f"## Success (OGBench protocol, {final.get('episodes_per_task', '?')} episodes per task, "
+            f"evaluated {'with bf16 autocast' if result.get('use_amp') else 'in fp32'})",
             "",
             "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
             "|---|---|---|---|---|---|",
