@@ -26,7 +26,7 @@ from pathlib import Path
 from benchmarks.common import ROOT, subprocess_env
 from benchmarks.report import DATASETS, METHODS, publish_result, run_name, write_report
 from benchmarks.stages import STAGES, Run, prepare_dataset
-from lerobot_near.hardware import machine_info, native_bf16
+from lerobot_near.hardware import native_bf16
 
 
 @dataclass
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     report_dir = Path(args.report_dir or ROOT / "benchmarks" / "reports" / args.budget)
     args.threads = args.threads or budget.threads
     if args.use_amp == "auto":
-        args.use_amp = args.device.startswith("cuda") or (args.device == "cpu" and native_bf16(machine_info()))
+        args.use_amp = args.device.startswith("cuda") or (args.device == "cpu" and native_bf16())
     else:
         args.use_amp = args.use_amp == "true"
     env = subprocess_env(args.threads)
