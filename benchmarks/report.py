@@ -39,6 +39,14 @@ def _mean_std(values: list[float]) -> str:
     return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
 
 
+def _big(n: float) -> str:
+    """Samples as LeRobot prints them: 768K, 12.3M."""
+    for scale, suffix in ((1e9, "B"), (1e6, "M"), (1e3, "K")):
+        if n >= scale:
+            return f"{n / scale:.3g}{suffix}"
+    return f"{n:.0f}"
+
+
 def _row_label(method: str, goal_dims: tuple[int, ...] | None) -> str:
     """NEaR rows name their goal dims, the variant that matters most on OGBench goals."""
     if not method.startswith("near"):
@@ -78,8 +86,8 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
         f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds.",
         "",
-        "| method | dataset | steps × batch | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | revision |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | revision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = {}
     def order(item):
@@ -96,7 +104,8 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         steps_text = str(steps[0]) if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
         minutes = [m for m in map(training_minutes, runs) if m]
         revisions = ", ".join(sorted({r.get("revision", "?")[:8] for r in runs}))
-        head = (f"| {_row_label(method, dims)} | {dataset} | {steps_text} × {runs[0]['batch_size']} | "
+        samples = _big(float(np.mean([r["steps"] * r["batch_size"] for r in runs])))
+        head = (f"| {_row_label(method, dims)} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
                 f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
         key = f"{method}/{dataset}"

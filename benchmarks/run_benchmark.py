@@ -47,6 +47,12 @@ class Budget:
     train_seconds: float | None = None
     # torch threads per run (OMP_NUM_THREADS); 0 leaves the default. 1 lets two runs share a 2-core machine.
     threads: int = 0
+    # --policy.batch_multiplier of the baselines: each step trains on batch_size x k frames, the loader
+    # delivering batch_size of them (see GoalConditionedBaselineConfig.batch_multiplier).
+    batch_multiplier: dict[str, int] = field(default_factory=dict)
+
+    def samples_per_step(self, method: str) -> int:
+        return self.batch_size[method] * self.batch_multiplier.get(method, 1)
 
 
 BUDGETS = {
@@ -69,6 +75,8 @@ BUDGETS = {
         steps={"near": 100_000, "gcbc": 1_000_000, "gciql": 1_000_000},
         batch_size={"near": 64, "gcbc": 256, "gciql": 256}, checkpoints=4, diagnose_episodes=0,
         train_seconds=3600.0, threads=1,
+        # the baselines train on OGBench's 1024 frames per step, 3/4 of them drawn from memory
+        batch_multiplier={"gcbc": 4, "gciql": 4},
     ),
     "paper": Budget(
         train_episodes=1000, val_episodes=100, seeds=list(range(8)), eval_episodes=50, curve_episodes=10,

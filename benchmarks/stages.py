@@ -90,6 +90,8 @@ class Run:
         ]  # fmt: skip
         if self.method not in BASELINE_SKIPS_EXTRA:
             cmd += self.budget.extra_train_args
+        if self.method in self.budget.batch_multiplier:
+            cmd.append(f"--policy.batch_multiplier={self.budget.batch_multiplier[self.method]}")
         return cmd + list(self.args.train_args)
 
     # --- stages ---------------------------------------------------------------------------------------------
@@ -196,13 +198,14 @@ class Run:
             step_s = np.array([p["updt_s"] + p["data_s"] for p in log_points[1:] or log_points])
             data_s = np.array([p["data_s"] for p in log_points[1:] or log_points])
             speed = {"s_per_step": float(np.median(step_s)),
-                     "samples_per_s": self.budget.batch_size[self.method] / float(np.median(step_s)),
+                     "samples_per_s": self.budget.samples_per_step(self.method) / float(np.median(step_s)),
                      "data_loading_share": float(np.sum(data_s) / np.sum(step_s))}  # fmt: skip
         policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
         args = self.args
         result = {
             "method": self.method, "dataset": self.dataset, "seed": self.seed, "goal_dims": policy_cfg.get("goal_dims"),
-            "steps": steps, "batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
+            "steps": steps, "batch_size": self.budget.samples_per_step(self.method),
+            "loader_batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
             "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,

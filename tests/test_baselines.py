@@ -230,6 +230,40 @@ def test_gathered_goals_are_normalized_like_the_batch(state_mode, tiny_dataset):
     assert torch.allclose(env_obs[OBS_GOAL], gathered[:2], atol=1e-5)
 
 
+@pytest.mark.parametrize("action_mode", ["MIN_MAX", "MEAN_STD"])
+def test_memory_fed_frames_match_the_loader(action_mode, tiny_dataset):
+    """With batch_multiplier = k a step trains on k x the loader's frames; the frames drawn from memory are
+    exactly what the loader + preprocessor give for the same index (MEAN_STD actions catch a missing
+    normalization: MIN_MAX is near the identity on [-1, 1] actions), and never an episode's last frame."""
+    from lerobot.configs import NormalizationMode
+
+    tiny_dataset, _ = tiny_dataset
+    mapping = {"STATE": NormalizationMode.MEAN_STD, "ACTION": NormalizationMode[action_mode]}
+    _, policy, pre, _ = _make(GCBCConfig, tiny_dataset, normalization_mapping=mapping, batch_multiplier=3)
+    goals = policy._training_goals
+    torch.manual_seed(0)
+    index, state, action = goals.draw_frames(4000)
+    loader_view = pre(torch.utils.data.default_collate([tiny_dataset[int(i)] for i in index[:32]]))
+    assert torch.equal(loader_view["index"].long(), index[:32])
+    assert torch.allclose(state[:32], loader_view[OBS_STATE], atol=1e-5)
+    assert torch.allclose(action[:32], loader_view[ACTION], atol=1e-5)
+    memory = goals.relabeler.memory
+    assert (index < memory.episode_end[index] - 1).all()  # every drawn frame has a successor
+    assert len(torch.unique(index)) > 0.5 * len(goals.relabeler.valid_index)  # spread over the data
+
+    batch = pre(next(_batches(tiny_dataset, batch_size=16)))
+    frames = policy._training_frames(batch, goals)
+    assert [len(x) for x in frames] == [48, 48, 48]
+    assert torch.equal(frames[1][:16], batch[OBS_STATE]) and torch.equal(frames[0][:16], batch["index"].long())
+    loss, _ = policy.forward(batch, reduction="none")
+    assert loss.shape == (48,)
+    with pytest.raises(ConfigError, match="batch_multiplier must be an integer >= 1"):
+        GCBCConfig(batch_multiplier=0)
+    _, plain, _, _ = _make(GCIQLConfig, tiny_dataset)  # k = 1: no action copy, the loader's batch as it is
+    assert plain._training_goals.actions is None
+    assert plain.forward(batch, reduction="none")[0].shape == (16,)
+
+
 def test_gciql_actor_loss_does_not_train_the_critic(tiny_dataset):
     tiny_dataset, _ = tiny_dataset
     _, policy, pre, _ = _make(GCIQLConfig, tiny_dataset)

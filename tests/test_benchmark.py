@@ -54,6 +54,7 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     report.write_report(tmp_path, "smoke", run_benchmark.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
+    assert "| 10 × 4 | 40 |" in near_row  # steps × samples per step, and the samples seen
     assert "| 2 | 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
     # a goal-dims variant gets its own row, not mixed into the seeds of the other
     cube_row = next(line for line in table.splitlines() if line.startswith("| near-cube (this repo goal dims [19, 20, 21]) | play"))
@@ -129,6 +130,21 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
         run.result()
     assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval")
+
+
+def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
+    """OGBench's 1024 frames per step: the loader's 256 plus 3 x 256 drawn from memory, counted in the result."""
+    args = argparse.Namespace(device="cpu", use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+    budget = run_benchmark.BUDGETS["cpu-1h"]
+    for method in ("gcbc", "gciql", "near"):
+        run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
+        cmd = run.train_command(100, tmp_path / "train", 10, 50)
+        multiplier = [c for c in cmd if c.startswith("--policy.batch_multiplier=")]
+        if method == "near":
+            assert multiplier == [] and budget.samples_per_step(method) == 64
+        else:
+            assert multiplier == ["--policy.batch_multiplier=4"] and "--batch_size=256" in cmd
+            assert budget.samples_per_step(method) == 1024
 
 
 def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):

@@ -27,13 +27,13 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_near.core.constants import OBS_GOAL
 
 
-def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
-    """The state normalization as a function of a tensor, identical to what the preprocessor applies.
+def feature_normalizer(stats: dict[str, dict[str, Any]], key: str, mode: NormalizationMode, floor: float):
+    """The normalization of feature ``key`` as a function of a tensor, identical to what the preprocessor
+    applies (``floor`` is the normalizers' eps: (x - mean) / (std + floor)).
 
-    The policy needs it for the states it gathers from its in-memory copy of the dataset (state_memory).
-    ``floor`` is the normalizer's eps: (x - mean) / (std + floor).
+    The policies need it for what they gather from their in-memory copy of the dataset (state_memory).
     """
-    s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[OBS_STATE].items()}
+    s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[key].items()}
     if mode is NormalizationMode.MEAN_STD:
         mean, denom = s["mean"], s["std"] + floor
         return lambda x: (x - mean.to(x.device)) / denom.to(x.device)
@@ -43,7 +43,12 @@ def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, 
         return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
     if mode is NormalizationMode.IDENTITY:
         return lambda x: x
-    raise ValueError(f"STATE normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
+    raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
+
+
+def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
+    """``feature_normalizer`` of the state."""
+    return feature_normalizer(stats, OBS_STATE, mode, floor)
 
 
 @ProcessorStepRegistry.register(name="goal_conditioned_input_validator")

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 from lerobot.policies import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import OBS_STATE
 from torch import Tensor
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
@@ -33,9 +33,8 @@ class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPoli
         return self.parameters()
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
-        state, action = batch[OBS_STATE], batch[ACTION]
-        goals = self._goals_on(state.device)
-        index = self._batch_index(batch)
+        goals = self._goals_on(batch[OBS_STATE].device)
+        index, state, action = self._training_frames(batch, goals)
         goal = goals.goal_states(goals.relabeler.sample(index, self.config.actor_goal_mix))
         per_sample, logs = self.loss_terms(state, goal, action)
         loss = per_sample.mean() if reduction == "mean" else per_sample

@@ -10,7 +10,7 @@ from typing import Any
 
 import torch
 from lerobot.policies import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import OBS_STATE
 from torch import Tensor
 from torch.func import functional_call
 
@@ -56,9 +56,8 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
         cfg = self.config
-        state, action = batch[OBS_STATE], batch[ACTION]
-        goals = self._goals_on(state.device)
-        index = self._batch_index(batch)
+        goals = self._goals_on(batch[OBS_STATE].device)
+        index, state, action = self._training_frames(batch, goals)
         value_goal_index = goals.relabeler.sample(index, cfg.value_goal_mix)
         value_goal = goals.goal_states(value_goal_index)
         actor_goal = goals.goal_states(goals.relabeler.sample(index, cfg.actor_goal_mix))

@@ -35,6 +35,14 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Discount: the RL discount for GCIQL, and the geometric goal-offset parameter for both.
     discount: float = 0.99
 
+    # --- Memory-fed batches ----------------------------------------------------------------------------------
+    # Each training step uses batch_size x batch_multiplier frames: LeRobot's loader delivers batch_size, and
+    # the rest are drawn uniformly (with replacement, like OGBench's sampler) from the in-memory dataset and
+    # normalized exactly like the batch. LeRobot's loader costs ~0.15 ms per frame, most of a baseline MLP
+    # step, so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per step; the samples
+    # a step trains on are batch_size x batch_multiplier.
+    batch_multiplier: int = 1
+
     # --- Normalization --------------------------------------------------------------------------------------
     # OGBench feeds raw states (IDENTITY); actions already span [-1, 1], so MIN_MAX on the data's min/max is
     # (near) the identity and keeps the [-1, 1] clip meaningful on any dataset.
@@ -52,6 +60,8 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         self.actor_goal_mix  # noqa: B018  (validates the probabilities)
         if not 0.0 <= self.discount < 1.0:
             raise ConfigError(f"discount must be in [0, 1), got {self.discount}.")
+        if not (isinstance(self.batch_multiplier, int) and self.batch_multiplier >= 1):
+            raise ConfigError(f"batch_multiplier must be an integer >= 1, got {self.batch_multiplier!r}.")
         if not self.actor_hidden_dims:
             raise ConfigError("actor_hidden_dims must name at least one hidden layer.")
 

@@ -22,9 +22,10 @@ from typing import Any
 
 import torch
 from lerobot.configs import NormalizationMode
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.processor import feature_normalizer
 from lerobot_near.core.state_memory import StateMemory
 
 
@@ -124,41 +125,65 @@ def _identity(x: torch.Tensor) -> torch.Tensor:
 
 
 class TrainingGoals:
-    """What a baseline needs in training only: the relabeler and the state normalization of the batch.
+    """What a baseline needs in training only: the relabeler, the state normalization of the batch and,
+    for memory-fed batches (``batch_multiplier > 1``), every frame's action and its normalization.
 
     Built from ``dataset_meta`` (LeRobot passes it to the policy in training, never at eval) and kept as a
     plain attribute of the policy, so neither the states nor the stats end up in the checkpoint.
     """
 
-    def __init__(self, relabeler: GoalRelabeler, normalize):
+    def __init__(self, relabeler: GoalRelabeler, normalize, actions: torch.Tensor | None = None, normalize_action=None):
+        if (actions is None) != (normalize_action is None):
+            raise ValueError("actions and normalize_action go together.")
+        if actions is not None and len(actions) != len(relabeler.memory):
+            raise ValueError(f"{len(actions)} actions for {len(relabeler.memory)} frames.")
         self.relabeler = relabeler
         self.normalize = normalize
+        self.actions = actions
+        self.normalize_action = normalize_action
 
     @classmethod
     def from_dataset(
         cls,
         dataset_meta: Any,
         dataset_stats: dict[str, dict[str, Any]] | None,
-        state_mode: NormalizationMode,
+        norm_map: dict[str, NormalizationMode],
         state_std_floor: float,
         discount: float,
+        with_actions: bool = False,
     ) -> TrainingGoals:
         stats = dataset_stats if dataset_stats is not None else getattr(dataset_meta, "stats", None)
-        if state_mode is NormalizationMode.IDENTITY:
-            normalize = _identity
-        elif stats is None:
-            raise ValueError("Goal relabelling needs the dataset stats to normalize gathered states like the batch.")
-        else:
-            normalize = state_normalizer(stats, state_mode, state_std_floor)
+
+        def normalizer(key: str, mode: NormalizationMode):
+            if mode is NormalizationMode.IDENTITY:
+                return _identity
+            if stats is None or key not in stats:
+                raise ValueError(f"Memory-fed training needs the dataset's '{key}' stats to normalize like the batch.")
+            return feature_normalizer(stats, key, mode, state_std_floor)
+
         memory = StateMemory.from_dataset_meta(dataset_meta)
-        return cls(GoalRelabeler(memory, discount), normalize)
+        normalize = normalizer(OBS_STATE, norm_map["STATE"])
+        if not with_actions:
+            return cls(GoalRelabeler(memory, discount), normalize)
+        actions = StateMemory.from_dataset_meta(dataset_meta, key=ACTION).states
+        return cls(GoalRelabeler(memory, discount), normalize, actions, normalizer(ACTION, norm_map["ACTION"]))
 
     def to(self, device: torch.device | str) -> TrainingGoals:
         relabeler = self.relabeler.to(device)
         if relabeler is self.relabeler:
             return self
-        return TrainingGoals(relabeler, self.normalize)
+        actions = None if self.actions is None else self.actions.to(device)
+        return TrainingGoals(relabeler, self.normalize, actions, self.normalize_action)
 
     def goal_states(self, goal_index: torch.Tensor) -> torch.Tensor:
         """Normalized states of the given frames, exactly as the preprocessor normalizes the batch."""
         return self.normalize(self.relabeler.states(goal_index))
+
+    def draw_frames(self, n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``n`` training frames drawn uniformly with replacement over the frames that have a successor
+        (OGBench's ``Dataset.sample``, and the frames LeRobot's sampler yields with ``drop_n_last_frames=1``):
+        their index, normalized state and normalized action, as the preprocessor would have made them."""
+        if self.actions is None:
+            raise RuntimeError("draw_frames needs the actions: build TrainingGoals with with_actions=True.")
+        index = self.relabeler.random_index(n)
+        return index, self.goal_states(index), self.normalize_action(self.actions[index])

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_near.core.constants import OBS_GOAL
@@ -27,9 +27,10 @@ class GoalConditionedActorMixin:
             self._training_goals = TrainingGoals.from_dataset(
                 dataset_meta,
                 dataset_stats,
-                self.config.normalization_mapping["STATE"],
+                self.config.normalization_mapping,
                 self.config.state_std_floor,
                 self.config.discount,
+                with_actions=self.config.batch_multiplier > 1,
             )
 
     def _goals_on(self, device: torch.device) -> TrainingGoals:
@@ -46,6 +47,20 @@ class GoalConditionedActorMixin:
         if "index" not in batch:
             raise ValueError("Training batches need LeRobot's absolute frame 'index' to relabel goals.")
         return batch["index"].reshape(-1).long()
+
+    def _training_frames(self, batch: dict[str, Tensor], goals: TrainingGoals) -> tuple[Tensor, Tensor, Tensor]:
+        """(index, state, action) of this step's training frames: the loader's batch, followed by
+        ``(batch_multiplier - 1) x`` as many frames drawn from memory (see ``batch_multiplier``)."""
+        index, state, action = self._batch_index(batch), batch[OBS_STATE], batch[ACTION]
+        extra = (self.config.batch_multiplier - 1) * len(index)
+        if extra == 0:
+            return index, state, action
+        more_index, more_state, more_action = goals.draw_frames(extra)
+        return (
+            torch.cat([index, more_index]),
+            torch.cat([state, more_state.to(state.dtype)]),
+            torch.cat([action, more_action.to(action.dtype)]),
+        )
 
     def reset(self) -> None:
         """Nothing to reset: the actor is Markovian and acts at every step."""
