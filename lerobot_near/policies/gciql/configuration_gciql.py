@@ -18,8 +18,9 @@ the cube-single lines of ``impls/hyperparameters.sh``:
 Deliberate differences from the reference:
 
 * PyTorch + LeRobot's training loop. Frames come from LeRobot's EpisodeAwareSampler (shuffled, without
-  replacement, epoch after epoch) instead of i.i.d. uniform draws with replacement; relabelling uses torch's
-  RNG (seeded by ``lerobot-train --seed``).
+  replacement, epoch after epoch) instead of i.i.d. uniform draws with replacement; with
+  ``batch_multiplier = k > 1`` the other (k - 1) / k of each batch are OGBench's i.i.d. draws, from memory.
+  Relabelling uses torch's RNG (seeded by ``lerobot-train --seed``).
 * Batch size and step count are ``lerobot-train``'s ``--batch_size`` / ``--steps`` (OGBench: 1M x 1024; the
   CPU budget of this package uses far fewer, see the benchmark configs).
 * Actions go through LeRobot's MIN_MAX normalization with the dataset's min/max (OGBench: raw). On OGBench

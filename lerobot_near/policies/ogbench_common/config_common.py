@@ -38,9 +38,9 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # --- Memory-fed batches ----------------------------------------------------------------------------------
     # Each training step uses batch_size x batch_multiplier frames: LeRobot's loader delivers batch_size, and
     # the rest are drawn uniformly (with replacement, like OGBench's sampler) from the in-memory dataset and
-    # normalized exactly like the batch. LeRobot's loader costs ~0.15 ms per frame, most of a baseline MLP
-    # step, so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per step; the samples
-    # a step trains on are batch_size x batch_multiplier.
+    # normalized exactly like the batch. LeRobot's per-frame loader cost is most of a baseline MLP step
+    # (README "Baselines"), so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per
+    # step; the samples a step trains on are batch_size x batch_multiplier.
     batch_multiplier: int = 1
 
     # --- Normalization --------------------------------------------------------------------------------------
