@@ -255,8 +255,10 @@ def test_memory_fed_frames_match_the_loader(action_mode, tiny_dataset):
     frames = policy._training_frames(batch, goals)
     assert [len(x) for x in frames] == [48, 48, 48]
     assert torch.equal(frames[1][:16], batch[OBS_STATE]) and torch.equal(frames[0][:16], batch["index"].long())
-    loss, _ = policy.forward(batch, reduction="none")
-    assert loss.shape == (48,)
+    loss, _ = policy.forward(batch)
+    assert loss.shape == ()
+    with pytest.raises(ValueError, match="batch_multiplier=1"):  # per-sample losses would not match the batch
+        policy.forward(batch, reduction="none")
     with pytest.raises(ConfigError, match="batch_multiplier must be an integer >= 1"):
         GCBCConfig(batch_multiplier=0)
     _, plain, _, _ = _make(GCIQLConfig, tiny_dataset)  # k = 1: no action copy, the loader's batch as it is

@@ -33,6 +33,7 @@ class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPoli
         return self.parameters()
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
+        self._check_reduction(reduction)
         goals = self._goals_on(batch[OBS_STATE].device)
         index, state, action = self._training_frames(batch, goals)
         goal = goals.goal_states(goals.relabeler.sample(index, self.config.actor_goal_mix))

@@ -56,6 +56,7 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
         cfg = self.config
+        self._check_reduction(reduction)
         goals = self._goals_on(batch[OBS_STATE].device)
         index, state, action = self._training_frames(batch, goals)
         value_goal_index = goals.relabeler.sample(index, cfg.value_goal_mix)

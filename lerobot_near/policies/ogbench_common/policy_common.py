@@ -48,6 +48,14 @@ class GoalConditionedActorMixin:
             raise ValueError("Training batches need LeRobot's absolute frame 'index' to relabel goals.")
         return batch["index"].reshape(-1).long()
 
+    def _check_reduction(self, reduction: str) -> None:
+        if reduction != "mean" and self.config.batch_multiplier > 1:
+            raise ValueError(
+                f"{self.name}: per-sample losses (reduction='{reduction}', e.g. for lerobot-train's "
+                f"--sample_weighting) line up with the loader's batch only with --policy.batch_multiplier=1 "
+                f"(it is {self.config.batch_multiplier})."
+            )
+
     def _training_frames(self, batch: dict[str, Tensor], goals: TrainingGoals) -> tuple[Tensor, Tensor, Tensor]:
         """(index, state, action) of this step's training frames: the loader's batch, followed by
         ``(batch_multiplier - 1) x`` as many frames drawn from memory (see ``batch_multiplier``)."""
