@@ -47,8 +47,11 @@ def _big(n: float) -> str:
     return f"{n:.0f}"
 
 
-def _row_label(method: str, goal_dims: tuple[int, ...] | None) -> str:
-    """NEaR rows name their goal dims, the variant that matters most on OGBench goals."""
+def _row_label(method: str, goal_dims: tuple[int, ...] | None, implementation: str | None = None) -> str:
+    """NEaR rows name their goal dims, the variant that matters most on OGBench goals; rows run by another
+    implementation (OGBench's JAX code, benchmarks/parity/ogbench_reference_run.py) name it."""
+    if implementation:
+        return f"{method} ({implementation})"
     if not method.startswith("near"):
         return f"{method} (this repo)"
     return f"{method} (this repo goal: all dims)" if goal_dims is None else f"{method} (this repo goal dims {list(goal_dims)})"
@@ -64,10 +67,11 @@ def publish_result(result: dict, report_dir: Path) -> Path:
 
 
 def training_minutes(result: dict) -> float | None:
-    """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line."""
+    """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line
+    (without a log, e.g. OGBench's own runs, the recorded training time)."""
     log = result.get("train_log") or []
     if len(log) < 2 or log[-1]["step"] == log[0]["step"]:
-        return None
+        return result["train_wall_s"] / 60 if result.get("implementation") and result.get("train_wall_s") else None
     per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
     return per_step * result["steps"] / 60
 
@@ -105,7 +109,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         minutes = [m for m in map(training_minutes, runs) if m]
         revisions = ", ".join(sorted({r.get("revision", "?")[:8] for r in runs}))
         samples = _big(float(np.mean([r["steps"] * r["batch_size"] for r in runs])))
-        head = (f"| {_row_label(method, dims)} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
+        head = (f"| {_row_label(method, dims, runs[0].get('implementation'))} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
                 f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
         key = f"{method}/{dataset}"

@@ -34,7 +34,8 @@ def _held_out(id_r2: float, plan_r2: float) -> dict:
             "plan_next_token_r2": {"effector_xyz": plan_r2, "gripper": 0.5, "cube_xyz": 0.9, "all_varying_dims": 0.7}}  # fmt: skip
 
 
-def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None):
+def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None,
+              **extra):
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
     result = {
         "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
@@ -43,6 +44,7 @@ def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[fl
     if held_out:
         result["held_out"] = held_out
     result["tag"], result["revision"] = tag, "0123456789abcdef"
+    result.update(extra)
     report.publish_result(result, out)
 
 
@@ -81,6 +83,12 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     rows = [line for line in (tmp_path / "results.md").read_text().splitlines() if line.startswith("| near")]
     assert len(rows) == 2 and any("**90**" in r for r in rows) and any("**50**" in r for r in rows)
     assert all(r.endswith("| 01234567 |") for r in rows)
+    # OGBench's own JAX run (benchmarks/parity/ogbench_reference_run.py): its row names the implementation and
+    # takes the recorded training time, since there is no LeRobot log
+    _fake_run(tmp_path, "gciql", "noisy", 0, [20] * 5, tag="-ogbench-jax", implementation="OGBench JAX", train_wall_s=3540.0)
+    report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
+    (jax_row,) = [r for r in (tmp_path / "results.md").read_text().splitlines() if r.startswith("| gciql-ogbench-jax (OGBench JAX)")]
+    assert "| 10 × 4 | 40 | 59 | 1 |" in jax_row and "**20**" in jax_row
 
 
 def test_bf16_only_where_the_cpu_has_native_bf16():
