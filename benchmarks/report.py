@@ -71,7 +71,7 @@ def training_minutes(result: dict) -> float | None:
     (without a log, e.g. OGBench's own runs, the recorded training time)."""
     log = result.get("train_log") or []
     if len(log) < 2 or log[-1]["step"] == log[0]["step"]:
-        return result["train_wall_s"] / 60 if result.get("implementation") and result.get("train_wall_s") else None
+        return result["train_wall_s"] / 60 if result.get("train_wall_s") else None
     per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
     return per_step * result["steps"] / 60
 

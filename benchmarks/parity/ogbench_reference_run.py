@@ -22,6 +22,7 @@ import argparse
 import csv
 import json
 import os
+import runpy
 import shutil
 import subprocess
 import sys
@@ -30,9 +31,19 @@ from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[2]
 DATASETS = {"play": "cube-single-play-v0", "noisy": "cube-single-noisy-v0"}
-# OGBench's impls/hyperparameters.sh for cube-single: GCIQL's alpha per dataset; GCBC has no override.
-AGENT_FLAGS = {("gciql", "play"): ["--agent.alpha=1.0"], ("gciql", "noisy"): ["--agent.alpha=0.03"]}
+# hardware.py needs only the standard library, so it runs here without lerobot_near's (torch) dependencies.
+machine_info = runpy.run_path(str(ROOT / "lerobot_near" / "hardware.py"))["machine_info"]
+
+
+def agent_flags(agent: str, dataset: str) -> list[str]:
+    """OGBench's impls/hyperparameters.sh for cube-single: GCIQL's alpha per dataset (the value our
+    configs/gciql_cube_single_<dataset>.json carry, tested against OGBench), no GCBC override."""
+    if agent != "gciql":
+        return []
+    config = json.loads((ROOT / "configs" / f"gciql_cube_single_{dataset}.json").read_text())
+    return [f"--agent.alpha={config['policy']['alpha']}"]
 
 # Run inside the child: point OGBench's dataset loader at our files and keep W&B offline, then run main.py.
 BOOTSTRAP = """
@@ -44,15 +55,6 @@ wandb.init = lambda *a, **k: _init(*a, **{**k, "mode": "offline"})
 sys.argv = ["main.py"] + sys.argv[2:]
 runpy.run_path("main.py", run_name="__main__")
 """
-
-
-def cpu_info() -> dict:
-    """CPU model and the flags that decide matmul speed (as lerobot_near.hardware reports them)."""
-    text = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    model = next((line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")), "?")
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
-    keep = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
-    return {"cpu_model": model, "cpu_flags": [f for f in keep if f in flags], "cores": os.cpu_count()}
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -69,7 +71,7 @@ def run_main(args, data_dir: Path, save_dir: Path, steps: int, log_interval: int
         f"--agent=agents/{args.agent}.py", f"--seed={args.seed}", f"--train_steps={steps}",
         f"--log_interval={log_interval}", f"--eval_interval={steps}", f"--save_interval={10 * steps}",
         f"--eval_episodes={eval_episodes}", "--video_episodes=0", f"--save_dir={save_dir}",
-        *AGENT_FLAGS.get((args.agent, args.dataset), []),
+        *agent_flags(args.agent, args.dataset),
     ]  # fmt: skip
     log = save_dir.with_suffix(".log")
     with log.open("w") as f:
@@ -140,7 +142,7 @@ def main(argv: list[str] | None = None) -> None:
         "train_wall_s": step_s * steps, "calibration": {"probe_steps": args.probe_steps, "s_per_step": s_per_step,
                                                         "steps": steps, "train_seconds": args.train_seconds},
         "implementation": "OGBench impls/main.py (JAX)", "tag": "-ogbench-jax", "threads": 1,
-        "revision": args.ogbench_revision or "unknown", "machine": cpu_info(),
+        "revision": args.ogbench_revision or "unknown", "machine": machine_info(),
     }  # fmt: skip
     path = out / f"{name}.json"
     path.write_text(json.dumps(result))

@@ -27,12 +27,14 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_near.core.constants import OBS_GOAL
 
 
-def feature_normalizer(stats: dict[str, dict[str, Any]], key: str, mode: NormalizationMode, floor: float):
+def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: NormalizationMode, floor: float):
     """The normalization of feature ``key`` as a function of a tensor, identical to what the preprocessor
     applies (``floor`` is the normalizers' eps: (x - mean) / (std + floor)).
 
     The policies need it for what they gather from their in-memory copy of the dataset (state_memory).
     """
+    if mode is NormalizationMode.IDENTITY:
+        return lambda x: x
     s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[key].items()}
     if mode is NormalizationMode.MEAN_STD:
         mean, denom = s["mean"], s["std"] + floor
@@ -41,8 +43,6 @@ def feature_normalizer(stats: dict[str, dict[str, Any]], key: str, mode: Normali
         lo, span = s["min"], s["max"] - s["min"]
         span = torch.where(span == 0, torch.full_like(span, floor), span)
         return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
-    if mode is NormalizationMode.IDENTITY:
-        return lambda x: x
     raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
 
 

@@ -120,10 +120,6 @@ def goal_reward_and_mask(index: torch.Tensor, goal_index: torch.Tensor, gc_negat
     return reward, 1.0 - success, success
 
 
-def _identity(x: torch.Tensor) -> torch.Tensor:
-    return x
-
-
 class TrainingGoals:
     """What a baseline needs in training only: the relabeler, the state normalization of the batch and,
     for memory-fed batches (``batch_multiplier > 1``), every frame's action and its normalization.
@@ -155,9 +151,7 @@ class TrainingGoals:
         stats = dataset_stats if dataset_stats is not None else getattr(dataset_meta, "stats", None)
 
         def normalizer(key: str, mode: NormalizationMode):
-            if mode is NormalizationMode.IDENTITY:
-                return _identity
-            if stats is None or key not in stats:
+            if mode is not NormalizationMode.IDENTITY and (stats is None or key not in stats):
                 raise ValueError(f"Memory-fed training needs the dataset's '{key}' stats to normalize like the batch.")
             return feature_normalizer(stats, key, mode, state_std_floor)
 
