@@ -147,8 +147,6 @@ def make_figures(out: Path, results: list[dict]) -> list[Path]:
     from lerobot_near.policies.near.diagnostics import plot_success_length_cdf
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     figures = []
     diag = [json.loads(Path(r["diagnose"]).read_text()) for r in results if r.get("diagnose") and Path(r["diagnose"]).exists()]
     if diag:
@@ -157,29 +155,40 @@ def make_figures(out: Path, results: list[dict]) -> list[Path]:
         path = out / "fig3_success_length_cdf.png"
         plot_success_length_cdf(diag, path)
         figures.append(path)
-    curves = [r for r in results if r["curve"]]
-    if curves:
-        fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
-        for r in curves:
-            label = f"{r['method']} {r['dataset']} s{r['seed']}"
-            steps = [c["step"] for c in r["curve"]]
-            axes[0].plot(steps, [c["overall"] for c in r["curve"]], "-o", label=label)
-            if r["train_log"]:
-                t0 = r["train_log"][0]["time"]
-                log_steps = {p["step"]: p["time"] - t0 for p in r["train_log"]}
-                wall = [np.interp(s, list(log_steps), list(log_steps.values())) / 60 for s in steps]
-                axes[1].plot(wall, [c["overall"] for c in r["curve"]], "-o", label=label)
-                key = "near_loss" if r["method"] == "near" else "loss"
-                axes[2].plot([p["step"] for p in r["train_log"]], [p.get(key, p["loss"]) for p in r["train_log"]], label=f"{label} ({key})")
-        axes[0].set(xlabel="training step", ylabel="success (%)", title="success vs steps")
-        axes[1].set(xlabel="training wall-clock (min)", ylabel="success (%)", title="success vs time")
-        axes[2].set(xlabel="training step", ylabel="training loss", title="loss (NEaR: L_NEaR)", yscale="log")
-        for ax in axes:
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
-        fig.tight_layout()
-        path = out / "learning_curve.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        figures.append(path)
+    shipped = [r for r in results if r["curve"] and not r.get("tag")]
+    variants = [r for r in results if r["curve"] and r.get("tag")]
+    for name, runs in (("learning_curve.png", shipped), ("learning_curve_variants.png", variants)):
+        if runs:
+            figures.append(plot_learning_curves(runs, out / name))
     return figures
+
+
+def plot_learning_curves(runs: list[dict], path: Path) -> Path:
+    """Success against frames seen and against training wall-clock, and the training loss: the methods' own
+    configs in one figure (the comparison), recipe variants (``--tag``) in another."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    for r in runs:
+        label = f"{r['method']}{r.get('tag', '')} {r['dataset']} s{r['seed']}"
+        style = "-o" if r["dataset"] == "play" else "--s"
+        steps = [c["step"] for c in r["curve"]]
+        axes[0].plot([s * r["batch_size"] for s in steps], [c["overall"] for c in r["curve"]], style, label=label)
+        if r["train_log"]:
+            t0 = r["train_log"][0]["time"]
+            log_steps = {p["step"]: p["time"] - t0 for p in r["train_log"]}
+            wall = [np.interp(s, list(log_steps), list(log_steps.values())) / 60 for s in steps]
+            axes[1].plot(wall, [c["overall"] for c in r["curve"]], style, label=label)
+            key = "near_loss" if r["method"] == "near" else "loss"
+            axes[2].plot([p["step"] for p in r["train_log"]], [p.get(key, p["loss"]) for p in r["train_log"]], label=f"{label} ({key})")
+    axes[0].set(xlabel="frames seen (steps × frames per step)", ylabel="success (%)", title="success vs samples", xscale="log")
+    axes[1].set(xlabel="training wall-clock (min)", ylabel="success (%)", title="success vs time")
+    axes[2].set(xlabel="training step", ylabel="training loss", title="loss (NEaR: L_NEaR)", yscale="log")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

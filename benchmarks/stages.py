@@ -53,6 +53,12 @@ def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, 
     return repo_id, root
 
 
+def save_frequency(steps: int, checkpoints: int) -> int:
+    """LeRobot saves every ``save_freq`` steps and at the last one; rounding up makes the last periodic save the
+    final step itself, so a run leaves ``checkpoints`` checkpoints, not an extra near-duplicate just before the end."""
+    return max(-(-steps // checkpoints), 1)
+
+
 @dataclass
 class Run:
     """One (method, dataset, seed) of a budget, and where its stages write."""
@@ -135,7 +141,7 @@ class Run:
             return record
         if train_dir.exists():  # an interrupted run: LeRobot refuses an existing output dir
             shutil.rmtree(train_dir)
-        save_freq = max(steps // self.budget.checkpoints, 1)
+        save_freq = save_frequency(steps, self.budget.checkpoints)
         start = time.time()
         run(self.train_command(steps, train_dir, log_freq, save_freq), log, self.env)
         record = {

@@ -72,7 +72,8 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     assert summary["near-cube/play"]["overall_mean"] == 100 and summary["near-cube/play"]["n_seeds"] == 1
     all_dims = summary["near/play"]
     assert all_dims["n_seeds"] == 2 and abs(all_dims["overall_mean"] - 56) < 1e-9
-    assert (tmp_path / "learning_curve.png").exists()
+    # the methods' own configs in one figure, recipe variants (--tag) in their own
+    assert {p.name for p in tmp_path.glob("learning_curve*.png")} == {"learning_curve.png", "learning_curve_variants.png"}
 
 
 def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
@@ -159,3 +160,12 @@ def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", "--rerun=evalute", f"--report_dir={tmp_path}"])
     assert "unknown stage(s) ['evalute']" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("steps", [7, 16513, 16516, 64285])
+def test_a_run_saves_exactly_the_budgets_checkpoints_the_last_at_the_final_step(steps):
+    """LeRobot saves at every multiple of save_freq and at the last step: with 4 checkpoints and 16513 steps a
+    floor would save 16512 and 16513, evaluating a near-duplicate."""
+    freq = stages.save_frequency(steps, 4)
+    saved = {s for s in range(1, steps + 1) if s % freq == 0 or s == steps}
+    assert len(saved) == 4 and max(saved) == steps
