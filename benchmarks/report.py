@@ -102,8 +102,8 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
         overall = [r["final"]["overall"] for r in runs]
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
-        share = [r["speed"].get("data_loading_share") for r in runs if r["speed"]]
-        speed = f"{np.mean(sps):.2f} | {100 * np.mean(share):.1f} %" if sps else "– | –"
+        share = [r["speed"]["data_loading_share"] for r in runs if r["speed"].get("data_loading_share") is not None]
+        speed = f"{np.mean(sps):.2f} | " + (f"{100 * np.mean(share):.1f} %" if share else "–") if sps else "– | –"
         steps = sorted({r["steps"] for r in runs})
         steps_text = str(steps[0]) if len(steps) == 1 else f"{steps[0]}-{steps[-1]}"
         minutes = [m for m in map(training_minutes, runs) if m]
@@ -175,9 +175,8 @@ def plot_learning_curves(runs: list[dict], path: Path) -> Path:
         steps = [c["step"] for c in r["curve"]]
         axes[0].plot([s * r["batch_size"] for s in steps], [c["overall"] for c in r["curve"]], style, label=label)
         if r["train_log"]:
-            t0 = r["train_log"][0]["time"]
-            log_steps = {p["step"]: p["time"] - t0 for p in r["train_log"]}
-            wall = [np.interp(s, list(log_steps), list(log_steps.values())) / 60 for s in steps]
+            log_steps, log_times = zip(*[(p["step"], p["time"]) for p in r["train_log"]], strict=True)
+            wall = (np.interp(steps, log_steps, log_times) - log_times[0]) / 60
             axes[1].plot(wall, [c["overall"] for c in r["curve"]], style, label=label)
             key = "near_loss" if r["method"] == "near" else "loss"
             axes[2].plot([p["step"] for p in r["train_log"]], [p.get(key, p["loss"]) for p in r["train_log"]], label=f"{label} ({key})")

@@ -230,6 +230,20 @@ def test_gathered_goals_are_normalized_like_the_batch(state_mode, tiny_dataset):
     assert torch.allclose(env_obs[OBS_GOAL], gathered[:2], atol=1e-5)
 
 
+def test_memory_normalization_without_the_stats_names_the_missing_feature():
+    """The shared normalizer of every memory-fed policy (NEaR's windows, the baselines' goals and frames):
+    IDENTITY needs no stats; any other mode without the feature's stats is refused, naming it."""
+    from lerobot.configs import NormalizationMode
+
+    from lerobot_near.core.processor import feature_normalizer
+
+    x = torch.randn(3, STATE_DIM)
+    assert feature_normalizer(None, OBS_STATE, NormalizationMode.IDENTITY, 1e-8)(x) is x
+    for stats in (None, {ACTION: {"min": [0.0], "max": [1.0]}}):
+        with pytest.raises(ValueError, match="'observation.state' stats"):
+            feature_normalizer(stats, OBS_STATE, NormalizationMode.MEAN_STD, 1e-8)
+
+
 @pytest.mark.parametrize("action_mode", ["MIN_MAX", "MEAN_STD"])
 def test_memory_fed_frames_match_the_loader(action_mode, tiny_dataset):
     """With batch_multiplier = k a step trains on k x the loader's frames; the frames drawn from memory are

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 from helpers import make_tiny_policy, tiny_config, train
+from lerobot.utils.constants import OBS_STATE
 
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.processor import feature_normalizer
 from lerobot_near.core.state_memory import StateMemory
 from lerobot_near.policies.near.energy import boundary_mask
 from lerobot_near.policies.near.modeling_near import NEaRPolicy
@@ -65,7 +66,7 @@ def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained
     policy, *_ = trained
     ds, _ = tiny_dataset
     cfg = policy.config
-    normalize = state_normalizer(ds.meta.stats, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
+    normalize = feature_normalizer(ds.meta.stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
     memory = StateMemory.from_episodes(held_out_episodes)
     torch.manual_seed(0)
     index = torch.randint(0, len(memory), (256,))

@@ -33,8 +33,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 DATASETS = {"play": "cube-single-play-v0", "noisy": "cube-single-noisy-v0"}
-# hardware.py needs only the standard library, so it runs here without lerobot_near's (torch) dependencies.
+# hardware.py and atomic.py need only the standard library, so they run here without lerobot_near's (torch)
+# dependencies.
 machine_info = runpy.run_path(str(ROOT / "lerobot_near" / "hardware.py"))["machine_info"]
+write_text_atomic = runpy.run_path(str(ROOT / "lerobot_near" / "datasets" / "atomic.py"))["write_text_atomic"]
 
 
 def agent_flags(agent: str, dataset: str) -> list[str]:
@@ -138,14 +140,14 @@ def main(argv: list[str] | None = None) -> None:
     result = {
         "method": args.agent, "dataset": args.dataset, "seed": args.seed, "goal_dims": None, "steps": steps,
         "batch_size": batch, "final": final, "curve": [final], "train_log": [],
-        "speed": {"s_per_step": step_s, "samples_per_s": batch / step_s, "data_loading_share": 0.0},
+        "speed": {"s_per_step": step_s, "samples_per_s": batch / step_s},  # main.py does not time its sampling
         "train_wall_s": step_s * steps, "calibration": {"probe_steps": args.probe_steps, "s_per_step": s_per_step,
                                                         "steps": steps, "train_seconds": args.train_seconds},
         "implementation": "OGBench impls/main.py (JAX)", "tag": "-ogbench-jax", "threads": 1,
         "revision": args.ogbench_revision or "unknown", "machine": machine_info(),
     }  # fmt: skip
     path = out / f"{name}.json"
-    path.write_text(json.dumps(result))
+    write_text_atomic(path, json.dumps(result))
     print(f"{name}: {steps} steps x {batch} in {step_s * steps / 60:.0f} min, success {final['overall']:.1f} %: {path}")
 
 

@@ -35,6 +35,11 @@ def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: 
     """
     if mode is NormalizationMode.IDENTITY:
         return lambda x: x
+    if not stats or key not in stats:
+        raise ValueError(
+            f"Normalizing '{key}' ({mode.value}) like the preprocessor needs the dataset's '{key}' stats: train on a "
+            "LeRobotDataset whose meta has stats (lerobot-near-collect/-convert write them), or pass dataset_stats."
+        )
     s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[key].items()}
     if mode is NormalizationMode.MEAN_STD:
         mean, denom = s["mean"], s["std"] + floor
@@ -44,11 +49,6 @@ def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: 
         span = torch.where(span == 0, torch.full_like(span, floor), span)
         return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
     raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
-
-
-def state_normalizer(stats: dict[str, dict[str, Any]], mode: NormalizationMode, floor: float):
-    """``feature_normalizer`` of the state."""
-    return feature_normalizer(stats, OBS_STATE, mode, floor)
 
 
 @ProcessorStepRegistry.register(name="goal_conditioned_input_validator")

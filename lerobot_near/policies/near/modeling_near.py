@@ -22,7 +22,7 @@ from torch import Tensor, nn
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.constants import OBS_GOAL
-from lerobot_near.core.processor import state_normalizer
+from lerobot_near.core.processor import feature_normalizer
 from lerobot_near.core.state_memory import StateMemory
 from lerobot_near.policies.near.configuration_near import NEaRConfig
 from lerobot_near.policies.near.energy import TrajectoryEnergy, boundary_mask, refine
@@ -101,7 +101,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         self._check_episode_lengths(dataset_meta)
         memory = StateMemory.from_dataset_meta(dataset_meta)
         mode = self.config.normalization_mapping["STATE"]
-        normalize = state_normalizer(dataset_stats, mode, self.config.state_std_floor)
+        normalize = feature_normalizer(dataset_stats, OBS_STATE, mode, self.config.state_std_floor)
         if memory.states.shape[1] != self.config.state_dim:
             raise ValueError(
                 f"The dataset's states have {memory.states.shape[1]} dims, the config expects "

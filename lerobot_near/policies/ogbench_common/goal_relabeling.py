@@ -149,18 +149,13 @@ class TrainingGoals:
         with_actions: bool = False,
     ) -> TrainingGoals:
         stats = dataset_stats if dataset_stats is not None else getattr(dataset_meta, "stats", None)
-
-        def normalizer(key: str, mode: NormalizationMode):
-            if mode is not NormalizationMode.IDENTITY and (stats is None or key not in stats):
-                raise ValueError(f"Memory-fed training needs the dataset's '{key}' stats to normalize like the batch.")
-            return feature_normalizer(stats, key, mode, state_std_floor)
-
+        normalize = feature_normalizer(stats, OBS_STATE, norm_map["STATE"], state_std_floor)
         memory = StateMemory.from_dataset_meta(dataset_meta)
-        normalize = normalizer(OBS_STATE, norm_map["STATE"])
         if not with_actions:
             return cls(GoalRelabeler(memory, discount), normalize)
+        normalize_action = feature_normalizer(stats, ACTION, norm_map["ACTION"], state_std_floor)
         actions = StateMemory.from_dataset_meta(dataset_meta, key=ACTION).states
-        return cls(GoalRelabeler(memory, discount), normalize, actions, normalizer(ACTION, norm_map["ACTION"]))
+        return cls(GoalRelabeler(memory, discount), normalize, actions, normalize_action)
 
     def to(self, device: torch.device | str) -> TrainingGoals:
         relabeler = self.relabeler.to(device)
