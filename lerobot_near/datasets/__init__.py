@@ -1,4 +1,4 @@
-"""OGBench cube-single data as LeRobotDatasets.
+"""OGBench manipulation data (cube-single/double/triple, scene, puzzle) as LeRobotDatasets.
 
 Two ways in, one path into LeRobot: ``collect`` regenerates the official ``.npz`` files with OGBench's
 oracles (``lerobot-near-collect``), ``convert`` turns an official or collected ``.npz`` into a
@@ -19,8 +19,8 @@ from lerobot_near.datasets.convert import (
 )
 from lerobot_near.datasets.npz_format import (
     ACTION_NAMES,
-    STATE_NAMES,
     DatasetFormatError,
+    NpzLayout,
     load_npz,
     save_npz,
     validate_arrays,
@@ -28,11 +28,11 @@ from lerobot_near.datasets.npz_format import (
 
 __all__ = [
     "ACTION_NAMES",
-    "STATE_NAMES",
     "CollectConfig",
     "ConvertConfig",
     "DatasetFormatError",
     "DatasetNotFoundError",
+    "NpzLayout",
     "OutputExistsError",
     "collect_dataset",
     "convert_dataset",

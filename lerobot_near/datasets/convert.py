@@ -1,6 +1,7 @@
-"""``lerobot-near-convert``: an OGBench cube-single npz (official or collected) -> LeRobotDataset v3.0.
+"""``lerobot-near-convert``: an OGBench manipulation npz (official or collected) -> LeRobotDataset v3.0.
 
-Features: ``observation.state`` float32 (28,) and ``action`` float32 (5,), each with per-dim names,
+Features: ``observation.state`` float32 (the env's width: cube-single 28, cube-double 37, scene 40,
+puzzle-3x3 55) and ``action`` float32 (5,), each with per-dim names (``envs.layout``),
 fps 20 (OGBench's 0.05 s control step), no videos. One LeRobot episode per OGBench episode as delimited
 by ``terminals``, and every npz row becomes one frame, the last row of each episode included, so frame
 ``i`` equals npz row ``i`` bit for bit (checked after writing unless ``--verify=false``).
@@ -36,9 +37,8 @@ from lerobot_near.datasets.cli import run_cli
 from lerobot_near.datasets.npz_format import (
     ACTION_DIM,
     ACTION_NAMES,
-    STATE_DIM,
-    STATE_NAMES,
     DatasetFormatError,
+    NpzLayout,
     episode_bounds,
     load_npz,
     val_path_for,
@@ -48,10 +48,16 @@ logger = logging.getLogger(__name__)
 
 FPS = 20
 ROBOT_TYPE = "ur5e_robotiq"
-FEATURES = {
-    "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": STATE_NAMES},
-    "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ACTION_NAMES},
-}
+
+
+def features_of(layout: NpzLayout) -> dict:
+    """LeRobot features of one env's dataset, with a name for every dim."""
+    return {
+        "observation.state": {"dtype": "float32", "shape": (layout.state_dim,), "names": list(layout.state_names)},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
+    }
+
+
 DATASET_URL = "https://rail.eecs.berkeley.edu/datasets/ogbench"
 DEFAULT_DATASET_DIR = "~/.ogbench/data"
 VAL_SUFFIX = "-val"
@@ -65,7 +71,7 @@ class DatasetNotFoundError(FileNotFoundError):
 
 @dataclass
 class ConvertConfig:
-    # OGBench dataset name, e.g. cube-single-play-v0 or cube-single-noisy-v0 (or give --npz_path).
+    # OGBench dataset name, e.g. cube-single-play-v0 or cube-double-noisy-v0 (or give --npz_path).
     dataset_name: str | None = None
     # A train npz in the OGBench layout; its val split is looked for at '<name>-val.npz'.
     npz_path: str | None = None
@@ -81,6 +87,9 @@ class ConvertConfig:
     val: bool = True
     # Task string stored with every frame. Default: the dataset name without -v0, e.g. cube-single-play.
     task: str | None = None
+    # The OGBench env whose layout the npz has (e.g. cube-double-v0). Default: read from --dataset_name or the
+    # npz file name (cube-double-play-1000ep.npz -> cube-double-v0).
+    env: str | None = None
     # Stored in info.json: a UR5e arm with a Robotiq 2F-85 gripper, as in OGBench's manipspace.
     robot_type: str = ROBOT_TYPE
     # Replace existing output datasets.
@@ -99,6 +108,21 @@ class ConvertConfig:
         base = stem.removesuffix("-v0")
         self.repo_id = self.repo_id or f"local/{base}"
         self.task = self.task or base
+        self.env = self.env or env_of_name(stem)
+
+
+def env_of_name(name: str) -> str:
+    """The OGBench env a dataset or file name starts with (longest match); ConfigError naming them if none."""
+    from lerobot_near.core.errors import ConfigError
+    from lerobot_near.envs.names import supported_env_ids
+
+    supported = supported_env_ids()
+    matches = [e for e in supported if name == e or name.startswith(e.rsplit("-", 1)[0] + "-")]
+    if not matches:
+        raise ConfigError(
+            f"cannot tell which OGBench env {name!r} holds data of; pass --env=<env id>, one of {', '.join(supported)}."
+        )
+    return max(matches, key=len)
 
 
 # ---- finding the npz -----------------------------------------------------------------------------------
@@ -106,10 +130,11 @@ class ConvertConfig:
 
 def _how_to_get(name: str, dataset_dir: Path) -> str:
     dataset_type = "noisy" if "noisy" in name else "play"
+    env_stem = name.rsplit("-", 2)[0]
     return (
         f"Either download {DATASET_URL}/{name}.npz and {DATASET_URL}/{name}{VAL_SUFFIX}.npz into "
         f"{dataset_dir} (the ~/.ogbench/data cache), or collect it locally with OGBench's oracles: "
-        f"lerobot-near-collect --dataset_type={dataset_type} --save_path=data/{name}.npz "
+        f"lerobot-near-collect --env={env_stem} --dataset_type={dataset_type} --save_path=data/{name}.npz "
         f"and then lerobot-near-convert --npz_path=data/{name}.npz"
     )
 
@@ -126,10 +151,11 @@ def _socket_timeout(seconds: float):
 
 def resolve_dataset_name(name: str, dataset_dir: str = DEFAULT_DATASET_DIR, download: bool = True) -> Path:
     """Path of the cached train npz for ``name``, downloading it (and its val file) if needed and allowed."""
-    if not name.startswith("cube-single-") or name.startswith("cube-single-v"):
+    words = name.split("-")
+    if name.startswith("visual-") or len(words) < 3 or words[-2] not in ("play", "noisy"):
         raise DatasetFormatError(
-            f"{name!r}: only the state-based cube-single datasets are supported, "
-            "e.g. cube-single-play-v0 or cube-single-noisy-v0."
+            f"{name!r}: only OGBench's state-based manipulation datasets are supported, "
+            "<env>-<play|noisy>-v0, e.g. cube-single-play-v0 or cube-double-noisy-v0."
         )
     directory = Path(dataset_dir).expanduser()
     train, val = directory / f"{name}.npz", directory / f"{name}{VAL_SUFFIX}.npz"
@@ -192,7 +218,7 @@ def _fast_state_only_writes(ds):
 
 
 def write_lerobot_dataset(
-    arrays: dict[str, np.ndarray], root: Path, repo_id: str, task: str, robot_type: str = ROBOT_TYPE
+    arrays: dict[str, np.ndarray], root: Path, repo_id: str, task: str, layout: NpzLayout, robot_type: str = ROBOT_TYPE
 ) -> None:
     """Write validated npz arrays as a LeRobotDataset at ``root`` (which must not exist yet)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -200,7 +226,7 @@ def write_lerobot_dataset(
     bounds = episode_bounds(arrays["terminals"])
     obs, act = arrays["observations"], arrays["actions"]
     ds = LeRobotDataset.create(
-        repo_id=repo_id, fps=FPS, features=FEATURES, root=root, robot_type=robot_type, use_videos=False
+        repo_id=repo_id, fps=FPS, features=features_of(layout), root=root, robot_type=robot_type, use_videos=False
     )
     with _fast_state_only_writes(ds):
         for ep_idx, (start, end) in enumerate(tqdm(bounds, desc=f"convert {repo_id}", unit="ep")):
@@ -227,7 +253,7 @@ def _column(table, name: str, width: int) -> np.ndarray:
     return table.column(name).combine_chunks().flatten().to_numpy().reshape(-1, width)
 
 
-def verify_lerobot_dataset(root: Path, arrays: dict[str, np.ndarray]) -> None:
+def verify_lerobot_dataset(root: Path, arrays: dict[str, np.ndarray], layout: NpzLayout) -> None:
     """Re-read what was written (parquet and metadata) and compare with the npz; raise if anything differs."""
     import pyarrow.parquet as pq
 
@@ -241,7 +267,7 @@ def verify_lerobot_dataset(root: Path, arrays: dict[str, np.ndarray]) -> None:
     expected_episode = np.repeat(np.arange(len(bounds)), bounds[:, 1] - bounds[:, 0])
     checks = {
         "observation.state": np.array_equal(
-            _column(table, "observation.state", STATE_DIM).view(np.uint32),
+            _column(table, "observation.state", layout.state_dim).view(np.uint32),
             arrays["observations"].view(np.uint32),
         ),
         "action": np.array_equal(
@@ -257,7 +283,7 @@ def verify_lerobot_dataset(root: Path, arrays: dict[str, np.ndarray]) -> None:
         len(expected_episode),
     )
     checks["stats.json"] = all(
-        k in stats and {"mean", "std", "min", "max"} <= set(stats[k]) for k in FEATURES
+        k in stats and {"mean", "std", "min", "max"} <= set(stats[k]) for k in features_of(layout)
     )
     failed = [name for name, ok in checks.items() if not ok]
     if failed:
@@ -294,6 +320,7 @@ def convert_npz_to_lerobot(
     *,
     val: bool = True,
     task: str = "cube-single",
+    env: str = "cube-single-v0",
     robot_type: str = ROBOT_TYPE,
     overwrite: bool = False,
     verify: bool = True,
@@ -313,16 +340,17 @@ def convert_npz_to_lerobot(
             )
         outputs.append((val_npz, repo_id + VAL_SUFFIX, roots[1]))
     check_outputs_free(roots, overwrite)  # fail before the (slow) read
-    loaded = [load_npz(path) for path, _, _ in outputs]
+    layout = NpzLayout.of_env(env)
+    loaded = [load_npz(path, layout) for path, _, _ in outputs]
     report = {"datasets": []}
     out_roots = [out_root for _, _, out_root in outputs]
     with atomic_outputs(out_roots, overwrite, is_lerobot_dataset, DATASET_WHAT) as tmps:
         for (path, rid, out_root), arrays, tmp in zip(outputs, loaded, tmps, strict=True):
             start = time.perf_counter()
-            write_lerobot_dataset(arrays, tmp, rid, task, robot_type)
+            write_lerobot_dataset(arrays, tmp, rid, task, layout, robot_type)
             write_s = time.perf_counter() - start
             if verify:
-                verify_lerobot_dataset(tmp, arrays)
+                verify_lerobot_dataset(tmp, arrays, layout)
             report["datasets"].append(
                 {
                     "npz": str(path),
@@ -352,7 +380,7 @@ def convert_dataset(cfg: ConvertConfig) -> dict:
     else:
         npz_path = resolve_dataset_name(cfg.dataset_name, cfg.dataset_dir, cfg.download)
     report = convert_npz_to_lerobot(
-        npz_path, cfg.repo_id, cfg.root, val=cfg.val, task=cfg.task, robot_type=cfg.robot_type,
+        npz_path, cfg.repo_id, cfg.root, val=cfg.val, task=cfg.task, env=cfg.env, robot_type=cfg.robot_type,
         overwrite=cfg.overwrite, verify=cfg.verify,
     )  # fmt: skip
     if cfg.push_to_hub:

@@ -1,10 +1,11 @@
-"""The OGBench cube-single ``.npz`` layout, and the checks that keep bad files out of LeRobot.
+"""The OGBench manipulation ``.npz`` layout (per env), and the checks that keep bad files out of LeRobot.
 
 One row per environment step; episodes are concatenated and each one ends on the row whose
 ``terminals`` is True (OGBench's collection truncates by time, so every episode's last row is terminal).
-``qpos``/``qvel`` are the pre-step simulator state, aligned with ``observations``. The converter needs
-only the first three keys; the other two are checked when present because the official files and
-``lerobot-near-collect`` both write them.
+``qpos``/``qvel`` (and ``button_states`` where the env has buttons) are the pre-step simulator state,
+aligned with ``observations``. The converter needs only the first three keys; the others are checked when
+present because the official files and ``lerobot-near-collect`` both write them. Widths differ per env
+(cube-single 28 state dims, cube-double 37, scene 40, puzzle-3x3 55): ``NpzLayout.of_env`` reads them.
 """
 
 from __future__ import annotations
@@ -13,47 +14,69 @@ import zipfile
 import zlib
 from pathlib import Path
 
+from dataclasses import dataclass
+
 import numpy as np
 
-STATE_DIM = 28
-ACTION_DIM = 5
+from lerobot_near.envs.layout import ACTION_NAMES
 
-# key -> (dtype, trailing shape). The first three are required.
-REQUIRED_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
-    "observations": (np.dtype(np.float32), (STATE_DIM,)),
-    "actions": (np.dtype(np.float32), (ACTION_DIM,)),
-    "terminals": (np.dtype(bool), ()),
-}
-OPTIONAL_KEYS: dict[str, tuple[np.dtype, tuple[int, ...]]] = {
-    "qpos": (np.dtype(np.float32), (21,)),
-    "qvel": (np.dtype(np.float32), (20,)),
-}
-ALL_KEYS = {**REQUIRED_KEYS, **OPTIONAL_KEYS}
+@dataclass(frozen=True)
+class NpzLayout:
+    """The arrays of one OGBench env's npz: widths and dim names, read from the env (``envs.ogbench.describe``).
 
-_UR5E_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
-# Dim names for LeRobot's `names` metadata, following CubeEnv.compute_observation (positions are
-# (p - (0.425, 0, 0)) * 10; the gripper opening is 0 = open, 3 = closed).
-STATE_NAMES: list[str] = [
-    *(f"joint_pos.{j}" for j in _UR5E_JOINTS),
-    *(f"joint_vel.{j}" for j in _UR5E_JOINTS),
-    "effector_pos.x", "effector_pos.y", "effector_pos.z",
-    "effector_yaw.cos", "effector_yaw.sin",
-    "gripper_opening",
-    "gripper_contact",
-    "cube_pos.x", "cube_pos.y", "cube_pos.z",
-    "cube_quat.w", "cube_quat.x", "cube_quat.y", "cube_quat.z",
-    "cube_yaw.cos", "cube_yaw.sin",
-]  # fmt: skip
-# Normalised deltas in [-1, 1]: x/y/z (x0.05 m), yaw (x0.3 rad), gripper closedness (x1).
-ACTION_NAMES: list[str] = ["delta_x", "delta_y", "delta_z", "delta_yaw", "delta_gripper"]
-assert len(STATE_NAMES) == STATE_DIM and len(ACTION_NAMES) == ACTION_DIM
+    ``button_states`` (int64, one entry per button) is there for envs with buttons (scene, puzzle), as
+    OGBench's ``generate_manipspace.py`` writes it.
+    """
+
+    env_id: str
+    state_names: tuple[str, ...]
+    qpos_dim: int
+    qvel_dim: int
+    num_buttons: int = 0
+
+    @classmethod
+    def of_env(cls, env: str) -> "NpzLayout":
+        """Layout of an OGBench env or dataset name (``cube-double-play-v0`` -> cube-double-v0's)."""
+        from lerobot_near.envs.ogbench import describe  # builds the env once (cached)
+
+        spec = describe(env)
+        return cls(spec.env_id, spec.state_names, spec.qpos_dim, spec.qvel_dim, spec.num_buttons)
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def required_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+        """key -> (dtype, trailing shape): what the converter needs."""
+        return {
+            "observations": (np.dtype(np.float32), (self.state_dim,)),
+            "actions": (np.dtype(np.float32), (ACTION_DIM,)),
+            "terminals": (np.dtype(bool), ()),
+        }
+
+    @property
+    def all_keys(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+        """The required keys plus the simulator state the collector and the official files store."""
+        keys = dict(self.required_keys)
+        keys["qpos"] = (np.dtype(np.float32), (self.qpos_dim,))
+        keys["qvel"] = (np.dtype(np.float32), (self.qvel_dim,))
+        if self.num_buttons:
+            keys["button_states"] = (np.dtype(np.int64), (self.num_buttons,))
+        return keys
+
+    def state_dims(self, group: str) -> list[int]:
+        """Indices of the state dims named ``<group>.*`` (or exactly ``group``), e.g. ``cube_pos`` -> [19, 20, 21]."""
+        return _dims_named(self.state_names, group)
 
 
-def state_dims(group: str) -> list[int]:
-    """Indices of the state dims named ``<group>.*`` (or exactly ``group``), e.g. ``cube_pos`` -> [19, 20, 21]."""
-    dims = [i for i, name in enumerate(STATE_NAMES) if name == group or name.startswith(group + ".")]
+ACTION_DIM = len(ACTION_NAMES)
+
+
+def _dims_named(names, group: str) -> list[int]:
+    dims = [i for i, name in enumerate(names) if name == group or name.startswith(group + ".")]
     if not dims:
-        raise KeyError(f"no state dim is named {group!r}; the groups are {sorted({n.split('.')[0] for n in STATE_NAMES})}")
+        raise KeyError(f"no state dim is named {group!r}; the groups are {sorted({n.split('.')[0] for n in names})}")
     return dims
 
 
@@ -67,7 +90,7 @@ def val_path_for(train_path: str | Path) -> Path:
     return train_path.with_name(train_path.name.removesuffix(".npz") + "-val.npz")
 
 
-def load_npz(path: str | Path) -> dict[str, np.ndarray]:
+def load_npz(path: str | Path, layout: NpzLayout) -> dict[str, np.ndarray]:
     """Read and validate every array of ``path``; raises DatasetFormatError, never a raw zip error."""
     path = Path(path)
     if not path.is_file():
@@ -80,22 +103,22 @@ def load_npz(path: str | Path) -> dict[str, np.ndarray]:
             f"{path}: not a readable .npz ({type(e).__name__}: {e}); the file is truncated or corrupt. "
             "Download it again or re-run lerobot-near-collect."
         ) from e
-    validate_arrays(arrays, source=str(path))
+    validate_arrays(arrays, layout, source=str(path))
     return arrays
 
 
-def validate_arrays(arrays: dict[str, np.ndarray], source: str = "arrays") -> None:
-    """Check keys, dtypes, shapes, finiteness and episode delimitation against the OGBench layout."""
-    missing = [k for k in REQUIRED_KEYS if k not in arrays]
+def validate_arrays(arrays: dict[str, np.ndarray], layout: NpzLayout, source: str = "arrays") -> None:
+    """Check keys, dtypes, shapes, finiteness and episode delimitation against ``layout``."""
+    missing = [k for k in layout.required_keys if k not in arrays]
     if missing:
         raise DatasetFormatError(
-            f"{source}: missing key(s) {missing}; an OGBench dataset needs {list(REQUIRED_KEYS)} "
+            f"{source}: missing key(s) {missing}; an OGBench dataset needs {list(layout.required_keys)} "
             f"(found {sorted(arrays)})."
         )
     num_rows = len(arrays["observations"]) if arrays["observations"].ndim > 0 else 0
     if num_rows == 0:
         raise DatasetFormatError(f"{source}: 'observations' is empty.")
-    for key, (dtype, trailing) in ALL_KEYS.items():
+    for key, (dtype, trailing) in layout.all_keys.items():
         if key not in arrays:
             continue
         arr = arrays[key]
@@ -105,9 +128,10 @@ def validate_arrays(arrays: dict[str, np.ndarray], source: str = "arrays") -> No
                 f"explicitly, e.g. .astype(np.{dtype.name}), if that is what you mean)."
             )
         if arr.shape != (num_rows, *trailing):
+            width = f" (the layout of {layout.env_id}; is this a dataset of another env?)" if key == "observations" else ""
             raise DatasetFormatError(
                 f"{source}: '{key}' has shape {arr.shape}, expected {(num_rows, *trailing)} "
-                f"({num_rows} rows as in 'observations')."
+                f"({num_rows} rows as in 'observations'){width}."
             )
         if dtype.kind == "f":
             bad = ~np.isfinite(arr)
@@ -130,13 +154,13 @@ def episode_bounds(terminals: np.ndarray) -> np.ndarray:
     return np.stack([starts, ends], axis=1)
 
 
-def save_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+def save_npz(path: str | Path, arrays: dict[str, np.ndarray], layout: NpzLayout) -> None:
     """Write a compressed npz that ``np.load`` reads like ``np.savez_compressed``, but byte-reproducible.
 
     ``np.savez_compressed`` stamps each member with the current time, so the same data gives different
     bytes; a fixed timestamp makes "same seed, same bytes" checkable with a file hash.
     """
-    validate_arrays(arrays, source=str(path))
+    validate_arrays(arrays, layout, source=str(path))
     with zipfile.ZipFile(path, mode="w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
         for key, arr in arrays.items():
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))

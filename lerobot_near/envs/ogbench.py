@@ -17,6 +17,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .headless import import_ogbench
+from .layout import object_goal_dims, state_names_of
 from .names import OGBenchTask, resolve_task
 
 GYM_ID = "lerobot_near/OGBenchGoal-v0"
@@ -24,13 +25,25 @@ GYM_ID = "lerobot_near/OGBenchGoal-v0"
 
 @dataclass(frozen=True)
 class OGBenchSpec:
-    """What an OGBench env looks like, read from a built instance (dims differ per env, e.g. cube-double: 37)."""
+    """One home for an OGBench env's facts, read from a built instance (dims differ per env, e.g. cube-double: 37).
 
+    ``max_episode_steps`` is OGBench's eval horizon (its gym registration: cube-single 200, cube-double 500,
+    scene 750, puzzle 500); ``goal_dims`` the object dims its success test reads (``layout.object_goal_dims``);
+    ``qpos_dim``/``qvel_dim``/``num_buttons`` the widths of a collected dataset's ``qpos``, ``qvel`` and
+    ``button_states``.
+    """
+
+    env_id: str
     obs_dim: int
     goal_dim: int
     action_dim: int
     max_episode_steps: int
     task_names: tuple[str, ...]  # index k-1 is OGBench's task_id k
+    state_names: tuple[str, ...]
+    goal_dims: tuple[int, ...]
+    qpos_dim: int
+    qvel_dim: int
+    num_buttons: int
 
     @property
     def task_ids(self) -> list[int]:
@@ -52,12 +65,20 @@ def _describe(resolved: OGBenchTask) -> OGBenchSpec:
     env = make_ogbench(resolved)
     try:
         ob, info = env.reset(options={"task_id": 1})
+        names = state_names_of(env)
+        u = env.unwrapped
         return OGBenchSpec(
+            env_id=resolved.env_id,
             obs_dim=int(np.shape(ob)[0]),
             goal_dim=int(np.shape(info["goal"])[0]),
             action_dim=int(env.action_space.shape[0]),
             max_episode_steps=int(env.spec.max_episode_steps),
-            task_names=tuple(t["task_name"] for t in env.unwrapped.task_infos),
+            task_names=tuple(t["task_name"] for t in u.task_infos),
+            state_names=tuple(names),
+            goal_dims=tuple(object_goal_dims(names)),
+            qpos_dim=int(u._model.nq),
+            qvel_dim=int(u._model.nv),
+            num_buttons=int(getattr(u, "_num_buttons", 0)),
         )
     finally:
         env.close()

@@ -1,0 +1,94 @@
+"""The state layout of OGBench's manipulation envs: a name for every observation dim, and the goal dims.
+
+Every state-based manipulation env of OGBench builds its observation the same way
+(``compute_observation`` in ``ogbench/manipspace/envs/{cube,scene,puzzle}_env.py``): the arm's 19 proprio
+dims, then one block per cube, then one per button, then (scene) the drawer and the window. The counts are
+attributes of the env (``_num_cubes``, ``_num_buttons``, ``_num_button_states``), so the names below are
+read from a built env rather than written out per env, and checked against its observation width.
+
+Goal dims: OGBench's goals are full observations whose arm pose is random (the env draws a random arm pose
+when it builds the goal), and its success tests read only the objects: cube positions, button states, the
+drawer and window positions (``_compute_successes``). ``object_goal_dims`` picks those dims by name, so a
+planner can clamp what the task asks for and leave the rest free.
+"""
+
+from __future__ import annotations
+
+import re
+
+_UR5E_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+PROPRIO_NAMES: tuple[str, ...] = (
+    *(f"joint_pos.{j}" for j in _UR5E_JOINTS),
+    *(f"joint_vel.{j}" for j in _UR5E_JOINTS),
+    "effector_pos.x", "effector_pos.y", "effector_pos.z",  # (p - (0.425, 0, 0)) * 10
+    "effector_yaw.cos", "effector_yaw.sin",
+    "gripper_opening",  # 0 = open, 3 = closed
+    "gripper_contact",
+)  # fmt: skip
+# Normalised deltas in [-1, 1]: x/y/z (x0.05 m), yaw (x0.3 rad), gripper closedness (x1).
+ACTION_NAMES: tuple[str, ...] = ("delta_x", "delta_y", "delta_z", "delta_yaw", "delta_gripper")
+
+# The groups a success test reads: cube positions, button states (one-hot), drawer and window positions.
+OBJECT_GOAL_GROUP = re.compile(r"^(cube(_\d+)?_pos|button_\d+_state|drawer_pos|window_pos)$")
+OBJECTS = "objects"  # the goal group name that means "every group OBJECT_GOAL_GROUP matches"
+
+
+def _cube_names(prefix: str) -> list[str]:
+    return [
+        *(f"{prefix}_pos.{a}" for a in "xyz"),
+        *(f"{prefix}_quat.{a}" for a in "wxyz"),
+        f"{prefix}_yaw.cos", f"{prefix}_yaw.sin",
+    ]  # fmt: skip
+
+
+def state_names_of(env) -> list[str]:
+    """One name per observation dim of an OGBench manipulation env (``env.unwrapped`` is read).
+
+    Cubes are ``cube_pos.*`` when the env has one (cube-single, scene) and ``cube_<i>_pos.*`` otherwise;
+    button ``i`` has ``button_<i>_state.<k>`` (one-hot over its states), ``button_<i>_pos``, ``_vel``.
+    """
+    u = env.unwrapped
+    names = list(PROPRIO_NAMES)
+    num_cubes = int(getattr(u, "_num_cubes", 0))
+    for i in range(num_cubes):
+        names += _cube_names("cube" if num_cubes == 1 else f"cube_{i}")
+    for i in range(int(getattr(u, "_num_buttons", 0))):
+        names += [f"button_{i}_state.{k}" for k in range(int(u._num_button_states))]
+        names += [f"button_{i}_pos", f"button_{i}_vel"]
+    if hasattr(u, "_drawer_center"):  # scene: drawer and window slide joints
+        names += ["drawer_pos", "drawer_vel", "window_pos", "window_vel"]
+    width = int(env.observation_space.shape[0])
+    if len(names) != width:
+        raise RuntimeError(
+            f"{type(u).__name__}: named {len(names)} state dims but the env observes {width}; OGBench's "
+            "observation layout changed, update lerobot_near/envs/layout.py."
+        )
+    return names
+
+
+def group_of(name: str) -> str:
+    """``cube_0_pos.x`` -> ``cube_0_pos``; a name without a dot is its own group."""
+    return name.split(".")[0]
+
+
+def dims_of_groups(state_names: list[str] | tuple[str, ...], groups: list[str] | tuple[str, ...]) -> list[int]:
+    """Indices of the dims in ``groups`` (``objects``: every object group a success test reads).
+
+    Raises KeyError naming the groups that exist when one of ``groups`` matches nothing.
+    """
+    available = list(dict.fromkeys(group_of(n) for n in state_names))
+    dims: set[int] = set()
+    for group in groups:
+        if group == OBJECTS:
+            picked = [i for i, n in enumerate(state_names) if OBJECT_GOAL_GROUP.match(group_of(n))]
+        else:
+            picked = [i for i, n in enumerate(state_names) if group_of(n) == group]
+        if not picked:
+            raise KeyError(f"no state dim belongs to group {group!r}; the groups are {available} (or {OBJECTS!r})")
+        dims.update(picked)
+    return sorted(dims)
+
+
+def object_goal_dims(state_names: list[str] | tuple[str, ...]) -> list[int]:
+    """The dims an OGBench success test reads (see the module docstring)."""
+    return dims_of_groups(state_names, [OBJECTS])
