@@ -81,15 +81,17 @@ def checkpoints(train_dir: Path) -> dict[int, Path]:
     return dict(sorted((int(p.name), p / "pretrained_model") for p in found))
 
 
-def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = ()) -> dict:
-    """lerobot-eval on the five cube-single tasks (cached in ``out``); ``extra_args`` e.g. policy overrides."""
+def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = (),
+             task: str = "cube-single-v0") -> dict:
+    """lerobot-eval on the five tasks of OGBench env ``task`` (cached in ``out``); ``extra_args`` e.g. policy
+    overrides."""
     info_path = out / "eval_info.json"
     if not info_path.exists():
         if out.exists():
             shutil.rmtree(out)
         cmd = [
             str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}", "--env.type=ogbench",
-            "--env.task=cube-single-v0", "--env.render_goal=false", "--env.video=false",
+            f"--env.task={task}", "--env.render_goal=false", "--env.video=false",
             f"--eval.n_episodes={episodes}", "--eval.batch_size=1", f"--output_dir={out}", *extra_args,
         ]  # fmt: skip
         run(cmd, out.parent / f"{out.name}.log", env)

@@ -11,12 +11,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from benchmarks.datasets import SUITE, SUITE_REFERENCES, dataset_order
 from lerobot_near.datasets.atomic import write_text_atomic
 
 if TYPE_CHECKING:
     from benchmarks.run_benchmark import Budget
 
-DATASETS = ("play", "noisy")
 METHODS = ("near", "gcbc", "gciql")
 # Published success (%) on cube-single, OGBench protocol (8 seeds); see ../shared/reference/ogbench.md.
 REFERENCES = {
@@ -76,6 +76,39 @@ def training_minutes(result: dict) -> float | None:
     return per_step * result["steps"] / 60
 
 
+def _mean_r2(values: list[float | None]) -> str:
+    values = [v for v in values if v is not None]
+    return f"{np.mean(values):.2f}" if values else "–"
+
+
+def suite_table(by: dict) -> list[str]:
+    """NEaR and GCIQL on the suite datasets beside OGBench's GCIQL and the strongest published number."""
+    rows = []
+    for name in SUITE:
+        found = {key: runs for key, runs in by.items() if key[1] == name}
+        if not found:
+            continue
+        cells = {}
+        for method in ("near", "gciql"):
+            runs = [r for key, rs in found.items() if key[0] == method for r in rs if not r.get("implementation")]
+            if runs:
+                minutes = [m for m in map(training_minutes, runs) if m]
+                cells[method] = (f"**{_mean_std([r['final']['overall'] for r in runs])}** ({len(runs)} seed"
+                                 f"{'s' if len(runs) > 1 else ''}, {np.mean(minutes):.0f} min)" if minutes else
+                                 f"**{_mean_std([r['final']['overall'] for r in runs])}** ({len(runs)} seeds)")  # fmt: skip
+        ref = SUITE_REFERENCES[name]
+        rows.append(f"| {name} | {cells.get('near', '–')} | {cells.get('gciql', '–')} | {ref['gciql_ogbench']} | "
+                    f"{ref['best']} ({ref['best_method']}) |")  # fmt: skip
+    if not rows:
+        return []
+    return [
+        "", "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a GPU, "
+        "8 seeds; ../shared/reference/ogbench-suite.md):", "",
+        "| dataset | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |", "|---|---|---|---|---|",
+        *rows,
+    ]  # fmt: skip
+
+
 def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
     results = [json.loads(p.read_text()) for p in sorted(report_dir.glob("runs/*.json"))]
     by = {}
@@ -84,7 +117,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
             dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
             by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims), []).append(r)
     lines = [
-        f"# cube-single benchmark, budget `{budget_name}`",
+        f"# OGBench benchmark (cube-single and the suite), budget `{budget_name}`",
         "",
         f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles (official: 1000). "
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
@@ -96,7 +129,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
     summary = {}
     def order(item):
         (method, dataset, dims), runs = item
-        return DATASETS.index(dataset), METHODS.index(runs[0]["method"]), method, str(dims)
+        return dataset_order(dataset), dataset, METHODS.index(runs[0]["method"]), method, str(dims)
 
     for (method, dataset, dims), runs in sorted(by.items(), key=order):
         tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
@@ -115,22 +148,23 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
         summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
-    held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (DATASETS.index(kv[0][1]), str(kv[0][2])))
+    held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (dataset_order(kv[0][1]), str(kv[0][2])))
             if all(r.get("held_out") for r in runs)]  # fmt: skip
     if held:
         j_max = max(int(j) for j in held[0][1][0]["held_out"]["inverse_dynamics_r2_mean"])
         lines += [
             "", "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
             "target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
-            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: all varying dims |",
-            "|---|---|---|---|---|---|---|---|",
+            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: objects | plan: all varying dims |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for (method, dataset, dims), runs in held:
             h = [r["held_out"] for r in runs]
             idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
-            plan = [f"{np.mean([x['plan_next_token_r2'][k] for x in h]):.2f}" for k in ("effector_xyz", "gripper", "cube_xyz", "all_varying_dims")]
+            plan = [_mean_r2([x["plan_next_token_r2"].get(k) for x in h]) for k in ("effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims")]
             lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
-    lines += ["", "Published references (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
+    lines += suite_table(by)
+    lines += ["", "Published references on cube-single (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]
     figures = make_figures(report_dir, results)

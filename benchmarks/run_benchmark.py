@@ -1,13 +1,16 @@
-"""Reproduce the paper's cube-single comparison with one command: data, lerobot-train, lerobot-eval, figures.
+"""Reproduce the paper's cube-single comparison, and run OGBench's suite, with one command: data, lerobot-train,
+lerobot-eval, figures.
 
     python -m benchmarks.run_benchmark --budget=smoke                  # minutes: checks the chain
     python -m benchmarks.run_benchmark --budget=cpu                    # 25-35 min of training per run, 2 CPU cores
     python -m benchmarks.run_benchmark --budget=cpu-1h --datasets=play # one hour of one core per run (run two at once)
     python -m benchmarks.run_benchmark --budget=paper --device=cuda    # OGBench's protocol, for a GPU
+    python -m benchmarks.run_benchmark --budget=cpu-1h --methods=near --datasets=cube-double-play   # the suite
 
-For every dataset (play, noisy), method (near, gcbc, gciql) and seed it runs the stages of benchmarks/stages.py:
+For every dataset (play, noisy: cube-single's; or a suite dataset, benchmarks/datasets.py), method (near, gcbc,
+gciql) and seed it runs the stages of benchmarks/stages.py:
 the data (OGBench's oracles, or the official files when OGBench's cache has them, for the paper budget), a
-step calibration for wall-clock budgets, ``lerobot-train --config_path=configs/<method>_cube_single_<dataset>.json``,
+step calibration for wall-clock budgets, ``lerobot-train --config_path=configs/<method>_<env>_<type>.json``,
 ``lerobot-eval --env.type=ogbench`` on every saved checkpoint, ``lerobot-near-diagnose`` rollouts and held-out
 errors for NEaR, then one result file per run. A stage whose output file exists is done, so re-running
 resumes; ``--rerun=evaluate`` (any stage) redoes one; ``--datasets``/``--methods``/``--seeds`` select runs, so
@@ -24,7 +27,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from benchmarks.common import ROOT, subprocess_env
-from benchmarks.report import DATASETS, METHODS, publish_result, run_name, write_report
+from benchmarks.datasets import CUBE_SINGLE, DATASETS
+from benchmarks.report import METHODS, publish_result, run_name, write_report
 from benchmarks.stages import STAGES, Run, prepare_dataset
 from lerobot_near.hardware import native_bf16
 
@@ -89,7 +93,8 @@ BUDGETS = {
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--budget", choices=sorted(BUDGETS), default="smoke")
-    p.add_argument("--datasets", default=",".join(DATASETS))
+    p.add_argument("--datasets", default=",".join(CUBE_SINGLE),
+                   help=f"comma-separated, from: {', '.join(DATASETS)} (play/noisy: cube-single's)")
     p.add_argument("--methods", default=",".join(METHODS))
     p.add_argument("--seeds", default=None, help="comma-separated; default: the budget's")
     p.add_argument("--device", default="cpu")
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
         budget = replace(budget, train_seconds=args.train_seconds)
     if (args.train_args or args.train_seconds) and not args.tag:
         p.error("a variant (--train_args / --train_seconds) needs a --tag, so its rows stay apart")
+    if bad := [d for d in args.datasets.split(",") if d not in DATASETS]:
+        p.error(f"--datasets: unknown dataset(s) {bad}; the datasets are {', '.join(DATASETS)}")
     rerun = [s for s in args.rerun.split(",") if s]
     if bad := [s for s in rerun if s not in STAGES[1:]]:
         p.error(f"--rerun: unknown stage(s) {bad}; the stages are {', '.join(STAGES[1:])}")

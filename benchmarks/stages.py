@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
+from benchmarks.datasets import config_name, env_id, split_dataset
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
@@ -32,21 +33,26 @@ BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
 
 def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, Path]:
     """Stage ``data``: a LeRobotDataset for `name`, the official files if OGBench's cache has them (at 1000
-    episodes), else collected with OGBench's oracles at the budget's size."""
-    official = Path("~/.ogbench/data").expanduser() / f"cube-single-{name}-v0.npz"
+    episodes), else collected with OGBench's oracles at the budget's size (npz files already collected under
+    ``<data_dir>/npz`` are converted, not collected again)."""
+    env_stem, dataset_type = split_dataset(name)
+    official = Path("~/.ogbench/data").expanduser() / f"{env_stem}-{dataset_type}-v0.npz"
     tag = "official" if official.exists() and budget.train_episodes >= 1000 else f"{budget.train_episodes}ep"
-    repo_id = f"local/cube-single-{name}-{tag}"
-    root = data_dir / "lerobot" / f"cube-single-{name}-{tag}"
+    repo_id = f"local/{env_stem}-{dataset_type}-{tag}"
+    root = data_dir / "lerobot" / f"{env_stem}-{dataset_type}-{tag}"
     if (root / "meta" / "info.json").exists():
         return repo_id, root
-    log = data_dir / "logs" / f"{name}-{tag}.log"
-    if tag == "official":
-        cmd = [str(BIN / "lerobot-near-convert"), f"--npz_path={official}", f"--repo_id={repo_id}", f"--root={root}"]
+    log = data_dir / "logs" / f"{env_stem}-{dataset_type}-{tag}.log"
+    npz = official if tag == "official" else data_dir / "npz" / f"{env_stem}-{dataset_type}-{tag}.npz"
+    convert = [str(BIN / "lerobot-near-convert"), f"--npz_path={npz}", f"--env={env_id(name)}",
+               f"--repo_id={repo_id}", f"--root={root}", "--overwrite=true"]  # fmt: skip
+    if tag == "official" or (npz.exists() and npz.with_name(npz.stem + "-val.npz").exists()):
+        cmd = convert
     else:
         cmd = [
-            str(BIN / "lerobot-near-collect"), f"--dataset_type={name}", f"--num_episodes={budget.train_episodes}",
-            f"--num_val_episodes={budget.val_episodes}", f"--episode_length={budget.episode_length}",
-            f"--save_path={data_dir / 'npz' / f'cube-single-{name}-{tag}.npz'}", "--overwrite=true",
+            str(BIN / "lerobot-near-collect"), f"--env={env_stem}", f"--dataset_type={dataset_type}",
+            f"--num_episodes={budget.train_episodes}", f"--num_val_episodes={budget.val_episodes}",
+            f"--episode_length={budget.episode_length}", f"--save_path={npz}", "--overwrite=true",
             "--convert=true", f"--repo_id={repo_id}", f"--root={root}",
         ]  # fmt: skip
     run(cmd, log, env)
@@ -86,7 +92,7 @@ class Run:
 
     def train_command(self, steps: int, train_dir: Path, log_freq: int, save_freq: int) -> list[str]:
         repo_id, root = self.data
-        cfg = ROOT / "configs" / f"{self.method}_cube_single_{self.dataset}.json"
+        cfg = ROOT / "configs" / f"{config_name(self.method, self.dataset)}.json"
         cmd = [
             str(BIN / "lerobot-train"), f"--config_path={cfg}", f"--dataset.repo_id={repo_id}",
             f"--dataset.root={root}", f"--policy.device={self.args.device}", f"--steps={steps}",
@@ -158,7 +164,8 @@ class Run:
         curve = []
         for step, ckpt in checkpoints(self.run_dir / "train").items():
             episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
-            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env)
+            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env,
+                           task=env_id(self.dataset))
             curve.append({"step": step, "episodes_per_task": episodes, **res})
         return curve
 
@@ -170,6 +177,7 @@ class Run:
             cmd = [
                 str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}",
                 f"--n_episodes={self.budget.diagnose_episodes}", f"--output_dir={out}", f"--label={self.dataset}",
+                f"--task={env_id(self.dataset)}",
                 f"--device={self.args.device}",
             ]  # fmt: skip
             run(cmd, self.run_dir / "diagnose.log", self.env)

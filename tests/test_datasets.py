@@ -17,21 +17,29 @@ from lerobot_near.datasets import convert as convert_mod
 from lerobot_near.datasets.atomic import OutputExistsError
 from lerobot_near.datasets.collect import CollectConfig, collect_dataset
 from lerobot_near.datasets.convert import (
-    FEATURES,
     FPS,
     DatasetNotFoundError,
     convert_npz_to_lerobot,
+    features_of,
     resolve_dataset_name,
 )
 from lerobot_near.datasets.npz_format import (
     ACTION_NAMES,
-    STATE_NAMES,
     DatasetFormatError,
+    NpzLayout,
     episode_bounds,
-    load_npz,
     save_npz,
-    state_dims,
 )
+from lerobot_near.datasets.npz_format import load_npz as _load_npz
+
+LAYOUT = NpzLayout.of_env("cube-single-v0")
+STATE_NAMES = list(LAYOUT.state_names)
+FEATURES = features_of(LAYOUT)
+state_dims = LAYOUT.state_dims
+
+
+def load_npz(path, layout=LAYOUT):
+    return _load_npz(path, layout)
 
 EP_LEN = 40
 
@@ -179,7 +187,7 @@ def test_convert_roundtrip_is_bit_exact(tmp_path, datasets_collected, dataset_ty
         assert list(ds.meta.episodes["length"]) == list(bounds[:, 1] - bounds[:, 0])
         assert ds.fps == FPS and ds.meta.robot_type == "ur5e_robotiq"
         assert ds.meta.features["observation.state"]["names"] == STATE_NAMES
-        assert ds.meta.features["action"]["names"] == ACTION_NAMES
+        assert ds.meta.features["action"]["names"] == list(ACTION_NAMES)
         shapes = {k: tuple(v["shape"]) for k, v in ds.meta.features.items() if k in FEATURES}
         assert shapes == {"observation.state": (28,), "action": (5,)}
         frames = [ds[i] for i in range(len(ds))]
@@ -299,6 +307,7 @@ def test_save_npz_rejects_bad_arrays(tmp_path, datasets_good_arrays):
         save_npz(
             tmp_path / "x.npz",
             _with(datasets_good_arrays, actions=datasets_good_arrays["actions"].astype(np.float16)),
+            LAYOUT,
         )
 
 
@@ -323,12 +332,13 @@ def test_uncached_name_offline_fails_fast_with_instructions(tmp_path, monkeypatc
         resolve_dataset_name("cube-single-play-v0", str(tmp_path))
     message = str(err.value)
     assert "https://rail.eecs.berkeley.edu/datasets/ogbench/cube-single-play-v0.npz" in message
-    assert str(tmp_path) in message and "lerobot-near-collect --dataset_type=play" in message
+    assert str(tmp_path) in message and "lerobot-near-collect --env=cube-single --dataset_type=play" in message
     assert [p.name for p in tmp_path.iterdir()] == []  # no partial download
     with pytest.raises(DatasetNotFoundError, match="--download=false"):
         resolve_dataset_name("cube-single-noisy-v0", str(tmp_path), download=False)
-    with pytest.raises(DatasetFormatError, match="only the state-based cube-single"):
-        resolve_dataset_name("antmaze-large-navigate-v0", str(tmp_path))
+    for other in ("antmaze-large-navigate-v0", "visual-cube-double-play-v0"):
+        with pytest.raises(DatasetFormatError, match="state-based manipulation datasets"):
+            resolve_dataset_name(other, str(tmp_path))
 
 
 def test_cached_name_needs_no_network(tmp_path, datasets_collected, monkeypatch):
@@ -361,8 +371,14 @@ def test_cli_collect_then_convert(tmp_path, monkeypatch, capsys):
     collect_mod.main()
     assert len(LeRobotDataset("local/c", root=root)) == 30
     assert len(LeRobotDataset("local/c-val", root=f"{root}-val")) == 15
-    # the same conversion again without --overwrite: a one-line error, exit status 1
+    # a file name that names no env: the converter cannot know the layout, and says how to give it
     monkeypatch.setattr(sys, "argv", ["lerobot-near-convert", f"--npz_path={save}", f"--root={root}"])
+    with pytest.raises(SystemExit) as exit_info:
+        convert_mod.main()
+    assert exit_info.value.code == 1 and "pass --env=<env id>" in capsys.readouterr().err
+    # the same conversion again without --overwrite: a one-line error, exit status 1
+    argv = ["lerobot-near-convert", f"--npz_path={save}", "--env=cube-single-v0", f"--root={root}"]
+    monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as exit_info:
         convert_mod.main()
     assert exit_info.value.code == 1

@@ -51,6 +51,17 @@ def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: 
     raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
 
 
+def _envs_named(width: int) -> str:
+    """' (OGBench's cube-double-v0)' for a width that OGBench's envs have, else ''."""
+    try:
+        from lerobot_near.envs.ogbench import envs_with_state_dim
+
+        envs = envs_with_state_dim(width)
+    except Exception:  # the message must not fail: it only adds a hint
+        return ""
+    return f" (OGBench's {' or '.join(envs)})" if envs else ""
+
+
 @ProcessorStepRegistry.register(name="goal_conditioned_input_validator")
 @dataclass
 class GoalConditionedInputValidatorStep(ObservationProcessorStep):
@@ -68,8 +79,9 @@ class GoalConditionedInputValidatorStep(ObservationProcessorStep):
             value = torch.as_tensor(value)
             if self.state_dim and value.shape[-1] != self.state_dim:
                 raise ValueError(
-                    f"'{key}' has {value.shape[-1]} dims but this checkpoint was trained on "
-                    f"{self.state_dim}-dim states: use a checkpoint trained on this env/dataset, or retrain."
+                    f"'{key}' has {value.shape[-1]} dims{_envs_named(value.shape[-1])} but this checkpoint was "
+                    f"trained on {self.state_dim}-dim states{_envs_named(self.state_dim)}: use a checkpoint "
+                    "trained on this env/dataset, or retrain."
                 )
             if not torch.isfinite(value).all():
                 raise ValueError(f"'{key}' contains NaN or inf values; check the env/dataset that produced it.")

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import zipfile
 import zlib
-from pathlib import Path
-
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from lerobot_near.envs.layout import ACTION_NAMES
+
 
 @dataclass(frozen=True)
 class NpzLayout:

@@ -84,6 +84,13 @@ def _describe(resolved: OGBenchTask) -> OGBenchSpec:
         env.close()
 
 
+def envs_with_state_dim(width: int) -> list[str]:
+    """The supported OGBench envs whose states have ``width`` dims (for error messages: builds each env once)."""
+    from .names import supported_env_ids
+
+    return [env_id for env_id in supported_env_ids() if describe(env_id).obs_dim == width]
+
+
 def observation_space(obs_dim: int, goal_dim: int) -> spaces.Dict:
     box = functools.partial(spaces.Box, low=-np.inf, high=np.inf, dtype=np.float32)
     return spaces.Dict({"agent_pos": box(shape=(obs_dim,)), "goal": box(shape=(goal_dim,))})

@@ -10,8 +10,9 @@ Departures from the paper's description (measured effects: README "Departures", 
 
 * ``energy_head="ae"``: E = 0.5 ||s - f(s; M)||^2, a scalar energy built from a denoiser's output, instead of a
   linear scalar head (``"scalar"``, kept as an option): O(1) gradients at initialisation, bounded below.
-* ``goal_dims``: the shipped cube-single configs clamp only the cube position of the goal, not all 28 dims,
-  since OGBench's goal states carry a random arm pose that the task does not ask for.
+* ``goal_groups=["objects"]``: the shipped configs clamp only the goal's object state (cube positions, button
+  states, drawer and window: what OGBench's success tests read), not every dim, since OGBench's goal states
+  carry a random arm pose that the task does not ask for.
 * ``pure_noise_prob``: a share of training samples starts from pure noise (alpha = 0), the state inference
   starts from; the logit-normal alone almost never draws it.
 * ``n_action_steps = state_stride``: replanning as the plan's next token is reached.
@@ -95,10 +96,13 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # next waypoint before being redrawn (measured: benchmarks/reports/cpu/ablations.md).
     n_action_steps: int = 8
     # State dimensions clamped at the goal token; None means all (as in the paper). OGBench goals carry a
-    # random arm pose that the task does not ask for, so the shipped cube-single configs clamp only the cube
-    # position (`state_dims("cube_pos")` = 19-21 in lerobot_near.datasets.npz_format; measured:
-    # benchmarks/reports/cpu/ablations.md).
+    # random arm pose that the task does not ask for, so the shipped configs clamp only the objects
+    # (measured: benchmarks/reports/cpu/ablations.md), through goal_groups.
     goal_dims: list[int] | None = None
+    # The same by name: groups of the dataset's `observation.state` names (lerobot_near.envs.layout), e.g.
+    # ["cube_pos"], or ["objects"] for every object group an OGBench success test reads. Resolved into
+    # goal_dims when lerobot-train builds the policy on a dataset, so the saved config holds both.
+    goal_groups: list[str] | None = None
 
     # --- Weight averaging --------------------------------------------------------------------------------
     # Plan and act with an exponential moving average of the weights (updated after every optimizer step);
@@ -213,11 +217,42 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             num_decay_steps=self.scheduler_decay_steps,
         )
 
+    def set_dataset_feature_metadata(self, features: dict) -> None:
+        """LeRobot's make_policy hands over the dataset's features: resolve ``goal_groups`` by dim name."""
+        if not self.goal_groups:
+            return
+        from lerobot.utils.constants import OBS_STATE
+
+        from lerobot_near.envs.layout import dims_of_groups
+
+        names = (features.get(OBS_STATE) or {}).get("names")
+        if not names:
+            raise ConfigError(
+                f"goal_groups={self.goal_groups} needs a dataset whose '{OBS_STATE}' has per-dim names "
+                "(lerobot-near-convert writes them); this one has none: give --policy.goal_dims instead."
+            )
+        try:
+            dims = dims_of_groups(list(names), self.goal_groups)
+        except KeyError as e:
+            raise ConfigError(f"goal_groups={self.goal_groups} do not fit this dataset: {e.args[0]}.") from None
+        if self.goal_dims is not None and sorted(self.goal_dims) != dims:
+            raise ConfigError(
+                f"goal_dims={self.goal_dims} and goal_groups={self.goal_groups} disagree on this dataset "
+                f"(the groups are dims {dims}): give one of them."
+            )
+        self.goal_dims = dims
+
     def validate_features(self) -> None:
         self.check_state_and_action("plans over states")
+        if self.goal_groups and self.goal_dims is None:
+            raise ConfigError(
+                f"goal_groups={self.goal_groups} are resolved against a dataset's dim names when lerobot-train "
+                "builds the policy; without a dataset give --policy.goal_dims (a list of state dims) instead."
+            )
         if self.goal_dims is not None:
             bad = [d for d in self.goal_dims if not 0 <= d < self.state_dim]
             if bad or not self.goal_dims:
                 raise ConfigError(
-                    f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim})."
+                    f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim}) "
+                    f"(this policy's states have {self.state_dim} dims: does the config belong to another env?)."
                 )

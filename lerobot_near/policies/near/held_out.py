@@ -8,7 +8,8 @@ episodes the model never saw (the ``-val`` dataset), normalized exactly as the p
   stride env steps ahead (Eq. 7 and 13). Action noise in the data caps it below 1.
 - ``plan_next_token_r2``: R^2 of the first planned (free) token against the true state one stride ahead,
   planning from pure noise as inference does (Eq. 9-11, goal clamped at the last token on the goal dims),
-  per group of task-space dims (effector position, gripper, cube position) and over all dims that vary.
+  per group of task-space dims (effector position, gripper, the objects a success test reads; cube-single's
+  cube position also as ``cube_xyz``) and over all dims that vary.
 """
 
 from __future__ import annotations
@@ -18,15 +19,20 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_near.core.state_memory import StateMemory
-from lerobot_near.datasets.npz_format import state_dims
+from lerobot_near.envs.layout import dims_of_groups, object_goal_dims
 from lerobot_near.policies.near.planning import plan
 
-# cube-single's state layout: the dims that decide what the arm does next.
-STATE_GROUPS = {
-    "effector_xyz": state_dims("effector_pos"),
-    "gripper": state_dims("gripper_opening"),
-    "cube_xyz": state_dims("cube_pos"),
-}
+
+def state_groups(names: list[str]) -> dict[str, list[int]]:
+    """The dims that decide what the arm does next, by the dataset's dim names."""
+    groups = {
+        "effector_xyz": dims_of_groups(names, ["effector_pos"]),
+        "gripper": dims_of_groups(names, ["gripper_opening"]),
+        "objects": object_goal_dims(names),
+    }
+    if "cube_pos.x" in names:  # cube-single and scene: the name the earlier reports use
+        groups["cube_xyz"] = dims_of_groups(names, ["cube_pos"])
+    return groups
 
 
 def _r2(pred: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
@@ -81,7 +87,9 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
         ).trajectory  # fmt: skip
     next_pred, next_true = planned[:, p], window[:, p]
     r2 = _r2(next_pred, next_true)
-    plan_r2 = {name: round(float(r2[dims].mean()), 4) for name, dims in STATE_GROUPS.items() if max(dims) < cfg.state_dim}
+    names = meta.features[OBS_STATE].get("names")
+    groups = state_groups(list(names)) if names and len(names) == cfg.state_dim else {}
+    plan_r2 = {name: round(float(r2[dims].mean()), 4) for name, dims in groups.items()}
     varying = next_true.var(0) > 1e-2  # near-constant dims (a wrist joint, the cube tilt) have no R^2 to speak of
     plan_r2["all_varying_dims"] = round(float(r2[varying].mean()), 4)
     return {
