@@ -26,6 +26,9 @@ from benchmarks.datasets import config_name, env_id, split_dataset
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
+# The two calibration probes' step counts: long enough that the difference of their wall-clocks (about 2 minutes of
+# NEaR at 0.27 s/step) is not dominated by noise.
+PROBE_STEPS = (50, 450)
 STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
@@ -108,27 +111,37 @@ class Run:
 
     # --- stages ---------------------------------------------------------------------------------------------
     def calibrate(self) -> dict | None:
-        """The step count that fills ``budget.train_seconds``: a short lerobot-train with the run's own
-        settings (data, batch, dtype, threads, machine load), timed by LeRobot's per-step log."""
+        """The step count that fills ``budget.train_seconds``, from two short lerobot-train probes with the run's
+        own settings (data, batch, dtype, threads, machine load) of ``PROBE_STEPS`` steps each.
+
+        The steady s/step is the difference of their wall-clocks over the difference of their step counts: the
+        process start, dataset loading and warm-up cost both probes the same and cancel, while every per-step
+        cost (update, loader, EMA, logging) is counted. One probe timed by LeRobot's own log read 0.355 s/step
+        where the run then went at 0.25-0.29 (warm-up included), or 0.056 where it went at 0.06 (overheads
+        outside updt_s/data_s left out).
+        """
         if not self.budget.train_seconds:
             return None
         path = self.run_dir / "calibration.json"
         if path.exists():
             return json.loads(path.read_text())
-        probe_steps, log_freq = 60, 20
-        probe_dir = self.run_dir / "calibration"
-        if probe_dir.exists():
+        walls = []
+        for probe_steps in PROBE_STEPS:
+            probe_dir = self.run_dir / f"calibration_{probe_steps}"
+            if probe_dir.exists():
+                shutil.rmtree(probe_dir)
+            log = self.run_dir / f"calibration_{probe_steps}.log"
+            start = time.perf_counter()
+            run(self.train_command(probe_steps, probe_dir, probe_steps, probe_steps), log, self.env)
+            walls.append(time.perf_counter() - start)
             shutil.rmtree(probe_dir)
-        log = self.run_dir / "calibration.log"
-        run(self.train_command(probe_steps, probe_dir, log_freq, probe_steps), log, self.env)
-        points = parse_train_log(log, log_freq)
-        if not points:
-            raise RuntimeError(f"calibration of {self.run_dir.name} logged no step times: see {log}")
-        s_per_step = float(np.median([p["updt_s"] + p["data_s"] for p in points[1:] or points]))  # 1st: warm-up
+        s_per_step = (walls[1] - walls[0]) / (PROBE_STEPS[1] - PROBE_STEPS[0])
+        if s_per_step <= 0:
+            raise RuntimeError(f"calibration of {self.run_dir.name}: the longer probe was not slower ({walls}); "
+                               "the machine's load changed during it: rerun with --rerun=calibrate")  # fmt: skip
         steps = int(min(self.budget.train_seconds / s_per_step, self.budget.steps[self.method]))
-        shutil.rmtree(probe_dir)
-        calibration = {"probe_steps": probe_steps, "s_per_step": s_per_step, "steps": steps,
-                       "train_seconds": self.budget.train_seconds}  # fmt: skip
+        calibration = {"probe_steps": list(PROBE_STEPS), "probe_wall_s": walls, "s_per_step": s_per_step,
+                       "steps": steps, "train_seconds": self.budget.train_seconds}  # fmt: skip
         write_text_atomic(path, json.dumps(calibration))
         return calibration
 
