@@ -23,9 +23,13 @@ def synthetic_episode(rng: np.random.Generator, length: int) -> tuple[np.ndarray
 def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = "local/near_tiny"):
     from lerobot.datasets import LeRobotDataset
 
+    from lerobot_near.envs.layout import ACTION_NAMES
+    from lerobot_near.envs.ogbench import describe
+
+    # cube-single's dim names, as lerobot-near-convert writes them (goal_groups and held-out groups read them)
     features = {
-        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
-        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": list(describe("cube-single-v0").state_names)},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
     }
     ds = LeRobotDataset.create(repo_id=repo_id, fps=20, root=root, features=features, use_videos=False)
     rng = np.random.default_rng(seed)

@@ -24,10 +24,10 @@ from lerobot.processor.converters import (
 from lerobot.scripts.lerobot_eval import eval_policy_all
 
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.datasets.npz_format import state_dims
+from lerobot_near.datasets.npz_format import NpzLayout
 from lerobot_near.envs import OGBenchEnvConfig, make_ogbench_env, resolve_task
 
-CUBE = state_dims("cube_pos")
+CUBE = NpzLayout.of_env("cube-single-v0").state_dims("cube_pos")
 CENTER = np.array([0.425, 0.0, 0.0])  # OGBench's xyz_center; positions in the observation are (p - c) * 10
 JITTER = 0.01 * np.sqrt(2) + 1e-4  # OGBench jitters the cube start by U(-0.01, 0.01) m in x and y
 

@@ -266,7 +266,7 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     assert all(len(v) == 5 for v in after["inverse_dynamics_r2"].values())
     assert after["inverse_dynamics_r2_mean"]["2"] > before["inverse_dynamics_r2_mean"]["2"] + 0.2, (before, after)
     plan_before, plan_after = before["plan_next_token_r2"], after["plan_next_token_r2"]
-    assert set(plan_after) == {"effector_xyz", "gripper", "cube_xyz", "all_varying_dims"}
+    assert set(plan_after) == {"effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims"}
     assert plan_after["all_varying_dims"] > plan_before["all_varying_dims"] + 0.2, (plan_before, plan_after)
 
     ckpt = tmp_path / "ckpt"

@@ -102,6 +102,7 @@ class CollectConfig:
             raise ValueError(f"dataset_type must be one of {list(PROTOCOLS)}, got {self.dataset_type!r}")
         if self.num_episodes < 1 or self.episode_length < 1:
             raise ValueError("num_episodes and episode_length must be positive")
+        self.env_id  # an unknown env fails here, naming the supported ones  # noqa: B018
         if self.save_path is None:
             self.save_path = f"data/{self.dataset_name}.npz"
         if not str(self.save_path).endswith(".npz"):
