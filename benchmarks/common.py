@@ -44,12 +44,13 @@ def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
 LOG_LINE = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)")
 
 
-def parse_train_log(log: Path, log_freq: int | None = None) -> list[dict]:
+def parse_train_log(log: Path, log_freq: int | None = None, start_step: int = 0) -> list[dict]:
     """LeRobot's periodic training log lines: time, step, loss, update and data-loading seconds, extras.
 
     LeRobot rounds the printed step (``step:1K`` from 1000 to 1999); with ``log_freq`` the i-th line is
-    taken as step i * log_freq instead.
+    taken as the i-th multiple of log_freq after ``start_step`` (a resumed run's checkpoint step) instead.
     """
+    first = start_step // log_freq if log_freq else 0
     points = []
     for line in log.read_text().splitlines():
         m = LOG_LINE.search(line)
@@ -58,7 +59,7 @@ def parse_train_log(log: Path, log_freq: int | None = None) -> list[dict]:
         stamp, step, loss, updt, data, rest = m.groups()
         point = {
             "time": datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S").timestamp(),
-            "step": (len(points) + 1) * log_freq if log_freq else _number(step),
+            "step": (first + len(points) + 1) * log_freq if log_freq else _number(step),
             "loss": float(loss), "updt_s": float(updt), "data_s": float(data),
         }  # fmt: skip
         for key, value in re.findall(r"(\w+):(-?[\d.e+-]+)", rest):

@@ -36,7 +36,8 @@ def _mean_std(values: list[float]) -> str:
         return "–"
     if len(values) == 1:
         return f"{values[0]:.0f}"
-    return f"{np.mean(values):.0f} ± {np.std(values):.0f}"
+    std = float(np.std(values, ddof=1))  # the sample std: two seeds 98.0 and 98.8 are 98 ± 0.6, not ± 0
+    return f"{np.mean(values):.0f} ± {std:.1f}" if std < 1 else f"{np.mean(values):.0f} ± {std:.0f}"
 
 
 def _big(n: float) -> str:
@@ -68,9 +69,9 @@ def publish_result(result: dict, report_dir: Path) -> Path:
 
 def training_minutes(result: dict) -> float | None:
     """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line
-    (without a log, e.g. OGBench's own runs, the recorded training time)."""
+    (without a log, e.g. OGBench's own runs, or for a resumed run, the recorded training time)."""
     log = result.get("train_log") or []
-    if len(log) < 2 or log[-1]["step"] == log[0]["step"]:
+    if result.get("resumed") or len(log) < 2 or log[-1]["step"] == log[0]["step"]:  # resumed: the attempts' sum
         return result["train_wall_s"] / 60 if result.get("train_wall_s") else None
     per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
     return per_step * result["steps"] / 60
@@ -147,7 +148,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
-        summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall)), "n_seeds": len(runs)}
+        summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall, ddof=1)) if len(overall) > 1 else 0.0, "n_seeds": len(runs)}
     held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (dataset_order(kv[0][1]), str(kv[0][2])))
             if all(r.get("held_out") for r in runs)]  # fmt: skip
     if held:

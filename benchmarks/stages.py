@@ -158,16 +158,35 @@ class Run:
                       "peak_rss_mb": float(rss.read_text()) if rss.exists() else None, "log": parse_train_log(log, log_freq)}  # fmt: skip
             write_text_atomic(path, json.dumps(record))
             return record
-        if train_dir.exists():  # an interrupted run: LeRobot refuses an existing output dir
-            shutil.rmtree(train_dir)
+        attempts_path = self.run_dir / "train_attempts.json"
+        attempts = json.loads(attempts_path.read_text()) if attempts_path.exists() else []
+        last_saved = train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        if attempts and attempts[-1].get("end") is None:  # interrupted: it ended when its log was last written
+            attempts[-1]["end"] = Path(attempts[-1]["log"]).stat().st_mtime if Path(attempts[-1]["log"]).exists() else attempts[-1]["start"]
+        resume = last_saved.exists()
+        if not resume:  # a first start, or interrupted before its first checkpoint: nothing to resume
+            if train_dir.exists():
+                shutil.rmtree(train_dir)
+            attempts = []
         save_freq = save_frequency(steps, self.budget.checkpoints)
-        start = time.time()
-        run(self.train_command(steps, train_dir, log_freq, save_freq), log, self.env)
+        if resume:  # LeRobot's own resume: weights, optimizer, scheduler, EMA and step count from the checkpoint
+            cmd = [str(BIN / "lerobot-train"), f"--config_path={last_saved}", "--resume=true"]
+            log = self.run_dir / f"train.resume{len(attempts)}.log"
+        else:
+            cmd = self.train_command(steps, train_dir, log_freq, save_freq)
+        resumed_from = max(checkpoints(train_dir)) if resume else 0
+        attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "end": None})
+        write_text_atomic(attempts_path, json.dumps(attempts))
+        run(cmd, log, self.env)
+        attempts[-1]["end"] = time.time()
+        write_text_atomic(attempts_path, json.dumps(attempts))
         record = {
-            "steps": steps, "log_freq": log_freq, "wall_s": time.time() - start,
+            "steps": steps, "log_freq": log_freq, "wall_s": sum(a["end"] - a["start"] for a in attempts),
             # the largest child so far: the training process, unless an earlier run of this invocation was larger
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
-            "log": parse_train_log(log, log_freq),
+            # an attempt's log lines: every log_freq steps after the checkpoint it resumed from
+            "log": [p for a in attempts for p in parse_train_log(Path(a["log"]), log_freq, a["resumed_from"])],
+            "resumed": len(attempts) - 1, "attempts": attempts,
         }  # fmt: skip
         write_text_atomic(path, json.dumps(record))
         return record
@@ -234,6 +253,7 @@ class Run:
             "steps": steps, "batch_size": self.budget.samples_per_step(self.method),
             "loader_batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
             "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
+            "resumed": train.get("resumed", 0), "train_minutes_budget": (calibration or {}).get("train_seconds", 0) / 60 or None,
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -57,7 +58,8 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
     assert "| 10 × 4 | 40 |" in near_row  # steps × samples per step, and the samples seen
-    assert "| 2 | 100 ± 0 | 70 ± 10 | 60 ± 0 | 40 ± 0 | 10 ± 10 | **56 ± 4** | 0.50 | 2.0 % |" in near_row
+    # sample std over the seeds (ddof = 1), one decimal below 1
+    assert "| 2 | 100 ± 0.0 | 70 ± 14 | 60 ± 0.0 | 40 ± 0.0 | 10 ± 14 | **56 ± 6** | 0.50 | 2.0 % |" in near_row
     # a goal-dims variant gets its own row, not mixed into the seeds of the other
     cube_row = next(line for line in table.splitlines() if line.startswith("| near-cube (this repo goal dims [19, 20, 21]) | play"))
     assert "| 1 | 100 | 100 | 100 | 100 | 100 | **100** |" in cube_row
@@ -66,7 +68,7 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
     # the held-out table: inverse model at j = 1 and j = stride, planner per dim group, averaged over seeds
     held = [line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play | 0.85")]
-    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | 0.70 |"], table
+    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | – | 0.70 |"], table
     assert "inverse model j = 8" in table
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
     assert summary["near-cube/play"]["overall_mean"] == 100 and summary["near-cube/play"]["n_seeds"] == 1
@@ -169,3 +171,77 @@ def test_a_run_saves_exactly_the_budgets_checkpoints_the_last_at_the_final_step(
     freq = stages.save_frequency(steps, 4)
     saved = {s for s in range(1, steps + 1) if s % freq == 0 or s == steps}
     assert len(saved) == 4 and max(saved) == steps
+
+
+_TRAIN_IN_A_CHILD = """
+import argparse, json, sys
+from dataclasses import replace
+from pathlib import Path
+from benchmarks import run_benchmark, stages
+root, run_dir, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
+args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
+                          train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])
+budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
+run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, {})
+print(json.dumps(run.train(steps)))
+"""
+
+
+def _train_in_a_child(root, run_dir, steps, env):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", _TRAIN_IN_A_CHILD, str(root), str(run_dir), str(steps)],
+                            cwd=common.ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+
+
+def _kill_when(proc, ready, timeout=240):
+    import os
+    import signal
+    import time
+
+    deadline = time.time() + timeout
+    while not ready():
+        assert proc.poll() is None, f"the run ended before it could be interrupted:\n{proc.stdout.read()[-2000:]}"
+        assert time.time() < deadline, "the run never reached the point to interrupt it at"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the benchmark and its lerobot-train child, as a killed session would
+    proc.wait()
+
+
+@pytest.mark.slow
+def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path, tiny_dataset):
+    """Killed after its first checkpoint, the stage resumes with LeRobot's --resume=true and ends at the planned
+    step count with a checkpoint that loads; killed before any checkpoint, it starts over cleanly."""
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
+
+    ds, _ = tiny_dataset
+    env = common.subprocess_env(1)
+    steps = 600
+    run_dir = tmp_path / "run"
+    last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    proc = _train_in_a_child(ds.root, run_dir, steps, env)
+    _kill_when(proc, last.exists)
+    first_saved = max(common.checkpoints(run_dir / "train"))
+    assert first_saved < steps and not (run_dir / "train.json").exists()
+
+    args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
+                              train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])  # fmt: skip
+    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
+    run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), run_dir, args, env)
+    record = run.train(steps)
+    assert record["resumed"] == 1 and record["attempts"][1]["resumed_from"] == first_saved
+    assert sorted(common.checkpoints(run_dir / "train")) == [first_saved, steps]
+    assert record["log"][-1]["step"] == steps and record["wall_s"] > 0
+    policy = NEaRPolicy.from_pretrained(run_dir / "train" / "checkpoints" / "last" / "pretrained_model")
+    assert int(policy.ema_updates) == steps  # the resumed run carried on the first one's EMA, to the last step
+
+    # killed before its first checkpoint: nothing to resume, so the stage starts over in a clean folder
+    fresh = tmp_path / "fresh"
+    proc = _train_in_a_child(ds.root, fresh, steps, env)
+    _kill_when(proc, lambda: (fresh / "train.log").exists() and "step:" in (fresh / "train.log").read_text())
+    assert common.checkpoints(fresh / "train") == {}
+    run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), fresh, args, env)
+    record = run.train(steps)
+    assert record["resumed"] == 0 and sorted(common.checkpoints(fresh / "train")) == [steps // 2, steps]
