@@ -2,7 +2,6 @@
 calls intercepted (uploads land in a fake hub folder), then a load of that repo id through a populated
 local hub cache with HF_HUB_OFFLINE=1."""
 
-import fnmatch
 import json
 import shutil
 import sys
@@ -21,24 +20,23 @@ def create_repo(self, repo_id, **kwargs):
     return SimpleNamespace(repo_id=repo_id)
 
 
-def upload_folder(self, *, repo_id, folder_path, allow_patterns=None, ignore_patterns=None, **kwargs):
-    allow = [allow_patterns] if isinstance(allow_patterns, str) else allow_patterns
-    ignore = [ignore_patterns] if isinstance(ignore_patterns, str) else (ignore_patterns or [])
+def create_commit(self, *, repo_id, operations, **kwargs):
+    """The network end of HfApi.upload_folder: the files it chose, with huggingface_hub's own allow/ignore
+    filtering (so the test checks the patterns LeRobot passes, not a re-implementation of the filter)."""
     uploaded = []
-    for f in sorted(Path(folder_path).rglob("*")):
-        name = f.relative_to(folder_path).as_posix()
-        if f.is_file() and (allow is None or any(fnmatch.fnmatch(name, p) for p in allow)):
-            if not any(fnmatch.fnmatch(name, p) for p in ignore):
-                (fake_hub / repo_id / name).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy(f, fake_hub / repo_id / name)
-                uploaded.append(name)
-    calls["upload_folder"].append({"repo_id": repo_id, "files": uploaded})
-    return SimpleNamespace(repo_url=SimpleNamespace(url=f"https://huggingface.co/{repo_id}"))
+    for op in operations:
+        (fake_hub / repo_id / op.path_in_repo).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(op.path_or_fileobj, fake_hub / repo_id / op.path_in_repo)
+        uploaded.append(op.path_in_repo)
+    calls["upload_folder"].append({"repo_id": repo_id, "files": sorted(uploaded)})
+    return SimpleNamespace(commit_url=f"https://huggingface.co/{repo_id}/commit/0", repo_url=SimpleNamespace(url=f"https://huggingface.co/{repo_id}"),
+                           oid="0" * 40)  # fmt: skip
 
 
 huggingface_hub.HfApi.create_repo = create_repo
-huggingface_hub.HfApi.upload_folder = upload_folder
-huggingface_hub.RepoCard.validate = lambda self, *a, **k: None  # a POST to the hub in real life
+huggingface_hub.HfApi.create_commit = create_commit
+huggingface_hub.HfApi._validate_yaml = lambda self, *a, **k: None  # a POST to the hub in real life
+huggingface_hub.RepoCard.validate = lambda self, *a, **k: None  # the same
 
 from lerobot.scripts import lerobot_train  # noqa: E402
 

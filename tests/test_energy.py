@@ -65,3 +65,29 @@ def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
     # Eq. 12: the chosen candidate is the one with the lowest final energy.
     best = result.energies.flatten(1).argmin(1) // 2
     assert torch.equal(result.chosen_goal_index, result.goal_indices[best])
+
+
+def test_plan_returns_the_minimum_energy_trajectory_recomputed_independently():
+    """Eq. 12, checked from outside plan(): the returned trajectory's own energy (recomputed with the mask of the
+    chosen t_g) is the minimum over every candidate and noise draw, and the chosen t_g is that draw's candidate,
+    also when the winner is a later draw of a later candidate (the ``best // n`` indexing)."""
+    energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32).eval()
+    candidates, n = [2, 3, 4, 5], 3
+    checked_late_draw = False
+    for seed in range(40):
+        torch.manual_seed(seed)
+        prefix, goal = torch.randn(3, 1, 5), torch.randn(3, 5)
+        result = plan(energy, prefix, goal, candidates, horizon=6, step_size=torch.tensor(0.5), n_steps=2,
+                      samples_per_candidate=n)  # fmt: skip
+        flat = result.energies.flatten(1)
+        for row in range(3):
+            winner = int(flat[row].argmin())
+            assert int(result.chosen_goal_index[row]) == candidates[winner // n]
+            free, types = boundary_mask(result.chosen_goal_index[row : row + 1], 6, 5, 1)
+            with torch.no_grad():
+                own = energy(result.trajectory[row : row + 1], free, types)
+            torch.testing.assert_close(own[0], flat[row].min(), rtol=1e-5, atol=1e-6)
+            checked_late_draw |= winner % n > 0 and winner // n > 0
+        if checked_late_draw:
+            break
+    assert checked_late_draw, "no seed put the minimum on a later draw of a later candidate"

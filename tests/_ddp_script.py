@@ -1,0 +1,27 @@
+"""Run by test_distributed.py under ``torchrun --nproc_per_node=2``: LeRobot's own lerobot-train (gloo on the
+CPU), with each rank's final weights saved beside the run, so the test can compare the ranks."""
+
+import os
+import sys
+from pathlib import Path
+
+from lerobot.scripts import lerobot_train
+from safetensors.torch import save_file
+
+work = Path(sys.argv[1])
+captured = {}
+update_policy = lerobot_train.update_policy
+
+
+def capturing_update_policy(train_metrics, policy, *args, **kwargs):
+    captured["policy"] = policy
+    return update_policy(train_metrics, policy, *args, **kwargs)
+
+
+lerobot_train.update_policy = capturing_update_policy
+sys.argv = ["lerobot-train", *sys.argv[2:]]
+lerobot_train.main()
+policy = captured["policy"]
+policy = getattr(policy, "module", policy)  # DistributedDataParallel wraps the policy
+state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+save_file(state, str(work / f"rank{os.environ['RANK']}.safetensors"))
