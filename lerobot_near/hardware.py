@@ -16,10 +16,9 @@ from pathlib import Path
 FLAGS_OF_INTEREST = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
-def machine_info() -> dict:
+def machine_info(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
     """The CPU model, its vector/bf16 flags and the core count."""
     model, flags = "unknown", set()
-    cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.exists():
         for line in cpuinfo.read_text().splitlines():
             key, _, value = line.partition(":")

@@ -316,5 +316,18 @@ def test_one_eval_episode_on_cube_single(cfg_cls, tiny_dataset):
     tiny_dataset, _ = tiny_dataset
     cfg, policy, pre, post = _make(cfg_cls, tiny_dataset)
     policy.eval()
+    actions = []
+    select_action = policy.select_action
+
+    def recording(batch, **kwargs):
+        action = select_action(batch, **kwargs)
+        actions.append(action.clone())
+        return action
+
+    policy.select_action = recording
     result = _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post)
-    assert 0.0 <= result["pc_success"] <= 100.0
+    # an untrained policy does not solve the task: the episode runs to OGBench's 200-step time limit, one
+    # action per step, each one 5-dim and finite (normalized actions, un-normalized by the postprocessor after)
+    assert result["pc_success"] == 0.0
+    assert len(actions) == 200 and all(a.shape == (1, 5) and torch.isfinite(a).all() for a in actions)
+    assert not torch.equal(actions[0], actions[-1])  # it reacted to the changing state

@@ -94,11 +94,24 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     assert "| 10 × 4 | 40 | 59 | 1 |" in jax_row and "**20**" in jax_row
 
 
-def test_bf16_only_where_the_cpu_has_native_bf16():
-    assert not hardware.native_bf16({"cpu_flags": ["avx2", "fma", "avx512f"]})
-    assert hardware.native_bf16({"cpu_flags": ["avx2", "avx512_bf16"]}) and hardware.native_bf16({"cpu_flags": ["amx_bf16"]})
-    info = hardware.machine_info()
-    assert info["cores"] >= 1 and set(info["cpu_flags"]) <= {"avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile"}
+# The three CPUs this project has run on, as /proc/cpuinfo lists them (flags abridged, order kept).
+CPUINFO = {
+    "AMD EPYC, avx512_bf16": ("AMD EPYC 9R14", "fpu sse2 avx fma avx2 avx512f avx512dq avx512_bf16 avx512_vnni", True),
+    "AMD EPYC, AVX2 only": ("AMD EPYC 7R13 Processor", "fpu sse2 avx fma avx2 vaes", False),
+    "Intel Xeon, AMX": ("Intel(R) Xeon(R) Processor", "fpu avx2 avx512f avx512_bf16 amx_bf16 avx512_fp16 amx_tile", True),
+}
+
+
+@pytest.mark.parametrize("cpu", sorted(CPUINFO))
+def test_bf16_only_where_the_cpu_has_native_bf16(cpu, tmp_path):
+    model, flags, bf16 = CPUINFO[cpu]
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("".join(f"processor\t: {i}\nmodel name\t: {model}\nflags\t\t: {flags}\n\n" for i in range(2)))
+    info = hardware.machine_info(cpuinfo)
+    assert info["cpu_model"] == model and hardware.native_bf16(info) is bf16
+    # the flags that decide the dtype are reported, the others (sse2, vaes, ...) are not
+    assert ("avx512_bf16" in info["cpu_flags"]) == ("avx512_bf16" in flags) and "sse2" not in info["cpu_flags"]
+    assert ("amx_bf16" in info["cpu_flags"]) == ("amx_bf16" in flags) and "avx2" in info["cpu_flags"]
 
 
 def _finished_run_dir(run_dir: Path, steps: int = 20) -> None:

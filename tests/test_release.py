@@ -33,7 +33,8 @@ def checkpoint(tiny_dataset, tmp_path_factory):
     policy.save_pretrained(folder)
     pre.save_pretrained(folder)
     post.save_pretrained(folder)
-    (folder / "train_config.json").write_text(json.dumps({"steps": 30}))
+    train_config = {"steps": 30, "dataset": {"repo_id": "local/near_tiny", "root": str(ds.root)}}
+    (folder / "train_config.json").write_text(json.dumps(train_config))
     return folder
 
 
@@ -43,6 +44,15 @@ RESULT = {
     "machine": {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "avx512_bf16"]}, "threads": 1, "use_amp": True,
     "train_wall_s": 3600.0, "revision": "0123abcd",
 }  # fmt: skip
+
+
+def policy_config(folder):
+    return json.loads((folder / "config.json").read_text())
+
+
+def ds_info(folder):
+    root = json.loads((folder / "train_config.json").read_text())["dataset"]["root"]
+    return json.loads((Path(root) / "meta" / "info.json").read_text())
 
 
 def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint, tmp_path):
@@ -65,6 +75,9 @@ def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint
     card = (dest / "README.md").read_text()
     assert "| 96 | 90 | 88 | 70 | 62 | **81** |" in card and "0123abcd" in card and "avx512_bf16" in card
     assert "--budget=cpu-1h --datasets=play --methods=near --seeds=0" in card
+    # what the card says about the run comes from the run's files: its EMA setting and its dataset's size
+    assert f"moving average of the weights (decay {policy_config(checkpoint)['ema_decay']})" in card
+    assert f"`local/near_tiny`, {ds_info(checkpoint)['total_episodes']} train episodes" in card
 
 
 def test_release_replaces_only_a_release_folder(checkpoint, tmp_path):

@@ -90,7 +90,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
         for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
             if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
                 shutil.copy(f, tmp / f.name)
-        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name))
+        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name, training_facts(src)))
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
     return dest
@@ -133,7 +133,29 @@ def golden_actions(folder: Path) -> dict:
     return {"seed": 0, "observations": observations, "actions": actions_at(folder, observations)}
 
 
-def model_card(config, result: dict | None, name: str) -> str:
+def training_facts(src: Path) -> dict:
+    """What the card says about the run, read from the run's own files: the weights it acted with (config.json of
+    the training checkpoint) and its data (train_config.json's dataset, and that dataset's info.json if present)."""
+    facts = {}
+    config = json.loads((src / "config.json").read_text()) if (src / "config.json").exists() else {}
+    if config.get("use_ema"):
+        facts["weights"] = f"the training run's exponential moving average of the weights (decay {config.get('ema_decay')})"
+    elif config:
+        facts["weights"] = "the training run's final weights"
+    train = json.loads((src / TRAIN_CONFIG).read_text()) if (src / TRAIN_CONFIG).exists() else {}
+    dataset = train.get("dataset") or {}
+    if dataset.get("repo_id"):
+        facts["data"] = f"`{dataset['repo_id']}`"
+        info = Path(dataset.get("root") or "") / "meta" / "info.json"
+        if dataset.get("root") and info.is_file():
+            meta = json.loads(info.read_text())
+            episodes, frames = meta.get("total_episodes"), meta.get("total_frames")
+            facts["data"] += f", {episodes} train episodes, {frames} frames ({frames / max(episodes, 1):.0f} per episode)"
+    return facts
+
+
+def model_card(config, result: dict | None, name: str, facts: dict | None = None) -> str:
+    facts = facts or {}
     dataset = (result or {}).get("dataset", "play" if "play" in name else "noisy")
     lines = [
         "---",
@@ -157,7 +179,8 @@ def model_card(config, result: dict | None, name: str) -> str:
         "",
         f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, horizon {config.horizon}, "
         f"stride {config.state_stride}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
-        f"{config.n_action_steps} steps; weights: the training run's EMA average. It plans in fp32 by default; on a "
+        f"{config.n_action_steps} steps; weights: {facts.get('weights', 'as saved by the training run')}. It plans in "
+        "fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
     if result:
@@ -176,8 +199,8 @@ def model_card(config, result: dict | None, name: str) -> str:
             "",
             "## Training",
             "",
-            f"- Data: cube-single-{dataset}, collected offline with OGBench's scripted oracles and protocol "
-            "(`lerobot-near-collect`, 1000 train episodes of 1001 steps).",
+            f"- Data: {facts.get('data', f'cube-single-{dataset}')}, collected offline with OGBench's scripted oracles "
+            "and protocol (`lerobot-near-collect`).",
             f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
             + (f", {wall / 60:.0f} min of training" if wall else "")
             + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
