@@ -337,3 +337,22 @@ def test_video_off_renders_blank_frames_without_gl():
     env.close()
     cfg = OGBenchEnvConfig(video=False)
     assert cfg.gym_kwargs["video"] is False
+
+
+def test_only_ogbenchs_float32_box_warning_is_silenced():
+    """OGBench's float64 Box bounds make gymnasium warn in every process; the plugin silences that one
+    message of gymnasium's Box once it imports OGBench, and nothing else."""
+    import warnings
+
+    from lerobot_near.envs.headless import import_ogbench
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        import_ogbench()  # puts its narrow filter in front again
+        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float32)  # float64 bounds: the silenced warning
+        assert not [w for w in caught if "precision lowered" in str(w.message)]
+        warnings.warn("precision lowered by casting to float32", UserWarning)  # same words, another module
+        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float16)  # float16: another message of Box's
+    messages = [str(w.message) for w in caught]
+    assert "precision lowered by casting to float32" in messages, messages
+    assert any("float16" in m for m in messages), messages

@@ -90,18 +90,26 @@ def build_release(cfg: ReleaseConfig) -> Path:
         for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
             if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
                 shutil.copy(f, tmp / f.name)
-        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name, training_facts(src)))
+        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src)))
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
     return dest
 
 
-def golden_observations() -> list[dict]:
-    """OGBench cube-single's reset state and goal of each of its five tasks (seed 0)."""
+def env_task_of(folder: Path) -> str:
+    """The OGBench env a checkpoint was trained for: its train_config.json's ``env.task`` (the configs set it),
+    cube-single-v0 for runs that named none."""
+    path = folder / TRAIN_CONFIG
+    env = (json.loads(path.read_text()).get("env") or {}) if path.exists() else {}
+    return env.get("task") or "cube-single-v0"
+
+
+def golden_observations(env_task: str = "cube-single-v0") -> list[dict]:
+    """The reset state and goal of each of the env's five OGBench tasks (seed 0)."""
     from lerobot_near.envs.names import resolve_task
     from lerobot_near.envs.ogbench import make_ogbench
 
-    env = make_ogbench(resolve_task("cube-single-v0"))
+    env = make_ogbench(resolve_task(env_task))
     obs = []
     for task_id in range(1, 6):
         ob, info = env.reset(seed=0, options=dict(task_id=task_id))
@@ -129,8 +137,9 @@ def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int
 
 
 def golden_actions(folder: Path) -> dict:
-    observations = golden_observations()
-    return {"seed": 0, "observations": observations, "actions": actions_at(folder, observations)}
+    env_task = env_task_of(folder)
+    observations = golden_observations(env_task)
+    return {"seed": 0, "env": env_task, "observations": observations, "actions": actions_at(folder, observations)}
 
 
 def training_facts(src: Path) -> dict:
@@ -154,18 +163,23 @@ def training_facts(src: Path) -> dict:
     return facts
 
 
-def model_card(config, result: dict | None, name: str, facts: dict | None = None) -> str:
+def model_card(config, result: dict | None, name: str, facts: dict | None = None, env_task: str = "cube-single-v0") -> str:
+    from lerobot_near.envs.names import resolve_task
+
     facts = facts or {}
+    task = resolve_task(env_task)
     dataset = (result or {}).get("dataset", "play" if "play" in name else "noisy")
+    # cube-single's benchmark datasets are named by type alone (play, noisy); the suite's by OGBench's name
+    dataset_name = dataset if dataset.startswith(task.suite) else f"{task.suite}-{dataset}"
     lines = [
         "---",
         "library_name: lerobot",
         "pipeline_tag: robotics",
         "license: apache-2.0",
-        "tags: [lerobot, robotics, near, energy-based-model, ogbench, cube-single]",
+        f"tags: [lerobot, robotics, near, energy-based-model, ogbench, {task.suite}]",
         "---",
         "",
-        f"# {name}: NEaR on OGBench cube-single-{dataset}",
+        f"# {name}: NEaR on OGBench {dataset_name}",
         "",
         "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal transformer "
         "energy over strided state windows, planning by gradient refinement from noise toward the goal with the "
@@ -173,7 +187,7 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
         "",
         "```bash",
         "pip install lerobot_policy_near   # or: pip install -e . in a clone",
-        "lerobot-eval --policy.path=<this repo id or folder> --env.type=ogbench --env.task=cube-single-v0 "
+        f"lerobot-eval --policy.path=<this repo id or folder> --env.type=ogbench --env.task={task.env_id} "
         "--eval.n_episodes=50 --eval.batch_size=1 --output_dir=outputs/eval",
         "```",
         "",
@@ -199,7 +213,7 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
             "",
             "## Training",
             "",
-            f"- Data: {facts.get('data', f'cube-single-{dataset}')}, collected offline with OGBench's scripted oracles "
+            f"- Data: {facts.get('data', dataset_name)}, collected offline with OGBench's scripted oracles "
             "and protocol (`lerobot-near-collect`).",
             f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
             + (f", {wall / 60:.0f} min of training" if wall else "")
