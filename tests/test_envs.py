@@ -351,7 +351,7 @@ def test_only_ogbenchs_float32_box_warning_is_silenced():
         import_ogbench()  # puts its narrow filter in front again
         gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float32)  # float64 bounds: the silenced warning
         assert not [w for w in caught if "precision lowered" in str(w.message)]
-        warnings.warn("precision lowered by casting to float32", UserWarning)  # same words, another module
+        warnings.warn("precision lowered by casting to float32", UserWarning, stacklevel=1)  # same words, this module
         gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float16)  # float16: another message of Box's
     messages = [str(w.message) for w in caught]
     assert "precision lowered by casting to float32" in messages, messages
