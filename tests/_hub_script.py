@@ -20,21 +20,24 @@ def create_repo(self, repo_id, **kwargs):
     return SimpleNamespace(repo_id=repo_id)
 
 
-def create_commit(self, *, repo_id, operations, **kwargs):
-    """The network end of HfApi.upload_folder: the files it chose, with huggingface_hub's own allow/ignore
-    filtering (so the test checks the patterns LeRobot passes, not a re-implementation of the filter)."""
+def upload_folder(self, *, repo_id, folder_path, path_in_repo=None, allow_patterns=None, ignore_patterns=None, **kwargs):
+    """HfApi.upload_folder without the network: the files are chosen by huggingface_hub's own
+    `_prepare_upload_folder_additions` (its allow/ignore filtering), so the test checks the patterns LeRobot
+    passes, not a re-implementation of the filter."""
+    additions = self._prepare_upload_folder_additions(
+        folder_path, path_in_repo or "", allow_patterns=allow_patterns, ignore_patterns=ignore_patterns
+    )
     uploaded = []
-    for op in operations:
+    for op in additions:
         (fake_hub / repo_id / op.path_in_repo).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(op.path_or_fileobj, fake_hub / repo_id / op.path_in_repo)
         uploaded.append(op.path_in_repo)
     calls["upload_folder"].append({"repo_id": repo_id, "files": sorted(uploaded)})
-    return SimpleNamespace(commit_url=f"https://huggingface.co/{repo_id}/commit/0", repo_url=SimpleNamespace(url=f"https://huggingface.co/{repo_id}"),
-                           oid="0" * 40)  # fmt: skip
+    return SimpleNamespace(repo_url=SimpleNamespace(url=f"https://huggingface.co/{repo_id}"))
 
 
 huggingface_hub.HfApi.create_repo = create_repo
-huggingface_hub.HfApi.create_commit = create_commit
+huggingface_hub.HfApi.upload_folder = upload_folder
 huggingface_hub.HfApi._validate_yaml = lambda self, *a, **k: None  # a POST to the hub in real life
 huggingface_hub.RepoCard.validate = lambda self, *a, **k: None  # the same
 

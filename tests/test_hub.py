@@ -41,8 +41,10 @@ def test_push_to_hub_and_offline_load_from_hub_cache(tiny_dataset, tmp_path):
     assert set(uploads[0]["files"]) == EXPECTED_MODEL_FILES
     assert set(uploads[1]["files"]) | set(uploads[2]["files"]) == EXPECTED_PROCESSOR_FILES
     repo = tmp_path / "fake_hub" / "tester" / "near-tiny"
-    card = (repo / "README.md").read_text()
-    assert "near" in card
+    # LeRobot's model card, filled from this run: the policy type and the dataset it was trained on
+    header = (repo / "README.md").read_text().split("---")[1]
+    assert "datasets: local/near_tiny" in header and "model_name: near" in header
+    assert "library_name: lerobot" in header and "- near" in header
 
     # A hub cache laid out as huggingface_hub writes it: snapshots/<commit>/ + refs/main.
     cache = tmp_path / "hf_cache"
