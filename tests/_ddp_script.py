@@ -25,3 +25,8 @@ policy = captured["policy"]
 policy = getattr(policy, "module", policy)  # DistributedDataParallel wraps the policy
 state = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
 save_file(state, str(work / f"rank{os.environ['RANK']}.safetensors"))
+sys.stdout.flush()
+sys.stderr.flush()
+# Leave without the interpreter's teardown: once in 3 runs here a gloo thread still alive at exit aborted a rank
+# ("terminate called without an active exception") after training had ended and the files were written.
+os._exit(0)
