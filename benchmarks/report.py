@@ -94,9 +94,8 @@ def suite_table(by: dict) -> list[str]:
             runs = [r for key, rs in found.items() if key[0] == method for r in rs if not r.get("implementation")]
             if runs:
                 minutes = [m for m in map(training_minutes, runs) if m]
-                cells[method] = (f"**{_mean_std([r['final']['overall'] for r in runs])}** ({len(runs)} seed"
-                                 f"{'s' if len(runs) > 1 else ''}, {np.mean(minutes):.0f} min)" if minutes else
-                                 f"**{_mean_std([r['final']['overall'] for r in runs])}** ({len(runs)} seeds)")  # fmt: skip
+                about = [f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"] + ([f"{np.mean(minutes):.0f} min"] if minutes else [])
+                cells[method] = f"**{_mean_std([r['final']['overall'] for r in runs])}** ({', '.join(about)})"
         ref = SUITE_REFERENCES[name]
         rows.append(f"| {name} | {cells.get('near', '–')} | {cells.get('gciql', '–')} | {ref['gciql_ogbench']} | "
                     f"{ref['best']} ({ref['best_method']}) |")  # fmt: skip

@@ -159,22 +159,21 @@ class Run:
             write_text_atomic(path, json.dumps(record))
             return record
         attempts_path = self.run_dir / "train_attempts.json"
-        attempts = json.loads(attempts_path.read_text()) if attempts_path.exists() else []
         last_saved = train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        if attempts and attempts[-1].get("end") is None:  # interrupted: it ended when its log was last written
-            attempts[-1]["end"] = Path(attempts[-1]["log"]).stat().st_mtime if Path(attempts[-1]["log"]).exists() else attempts[-1]["start"]
-        resume = last_saved.exists()
-        if not resume:  # a first start, or interrupted before its first checkpoint: nothing to resume
-            if train_dir.exists():
-                shutil.rmtree(train_dir)
-            attempts = []
-        save_freq = save_frequency(steps, self.budget.checkpoints)
-        if resume:  # LeRobot's own resume: weights, optimizer, scheduler, EMA and step count from the checkpoint
+        if last_saved.exists():  # LeRobot's own resume: weights, optimizer, scheduler, EMA and step count
+            attempts = json.loads(attempts_path.read_text()) if attempts_path.exists() else []
+            interrupted = attempts[-1] if attempts and attempts[-1]["end"] is None else None
+            if interrupted:  # it ended when its log was last written
+                log_path = Path(interrupted["log"])
+                interrupted["end"] = log_path.stat().st_mtime if log_path.exists() else interrupted["start"]
             cmd = [str(BIN / "lerobot-train"), f"--config_path={last_saved}", "--resume=true"]
             log = self.run_dir / f"train.resume{len(attempts)}.log"
-        else:
-            cmd = self.train_command(steps, train_dir, log_freq, save_freq)
-        resumed_from = max(checkpoints(train_dir)) if resume else 0
+            resumed_from = max(checkpoints(train_dir))
+        else:  # a first start, or interrupted before its first checkpoint: start over in a clean folder
+            if train_dir.exists():
+                shutil.rmtree(train_dir)
+            attempts, resumed_from = [], 0
+            cmd = self.train_command(steps, train_dir, log_freq, save_frequency(steps, self.budget.checkpoints))
         attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "end": None})
         write_text_atomic(attempts_path, json.dumps(attempts))
         run(cmd, log, self.env)
@@ -253,7 +252,7 @@ class Run:
             "steps": steps, "batch_size": self.budget.samples_per_step(self.method),
             "loader_batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
             "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
-            "resumed": train.get("resumed", 0), "train_minutes_budget": (calibration or {}).get("train_seconds", 0) / 60 or None,
+            "resumed": train.get("resumed", 0),
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,

@@ -40,6 +40,7 @@ from tqdm import tqdm
 from lerobot_near.datasets.atomic import atomic_outputs, check_free, is_regular_file
 from lerobot_near.datasets.cli import run_cli
 from lerobot_near.datasets.npz_format import NpzLayout, episode_bounds, save_npz, val_path_for
+from lerobot_near.envs.layout import group_of
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +55,7 @@ P_RANDOM_ACTION = {("puzzle", "noisy"): 0.2}
 P_STACK = {"single": (0.0, 0.0), "double": (0.0, 0.25), "triple": (0.05, 0.35), "quadruple": (0.1, 0.5),
            "octuple": (0.0, 0.35)}  # fmt: skip
 SPLITS = {"train": 0, "val": 1}
-MAX_HEALTH_RETRIES = 100  # scene episodes redone before giving up (OGBench retries forever; 0 of 20 needed it)
+MAX_HEALTH_RETRIES = 100  # scene episodes redone before giving up (OGBench retries forever)
 
 
 def env_family(env_id: str) -> str:
@@ -309,7 +310,7 @@ def dataset_summary(arrays: dict[str, np.ndarray], layout: NpzLayout, segments: 
         "rows": len(arrays["terminals"]),
         "action_std": arrays["actions"].astype(np.float64).std(axis=0).round(3).tolist(),
     }
-    cubes = sorted({n.split(".")[0] for n in layout.state_names if n.startswith("cube") and "_pos." in n})
+    cubes = sorted({group_of(n) for n in layout.state_names if group_of(n).startswith("cube") and group_of(n).endswith("_pos")})
     for cube_group in cubes:  # positions are scaled x10 in the observation: metres here
         cube = arrays["observations"][:, layout.state_dims(cube_group)].astype(np.float64) / 10.0
         travel = [np.linalg.norm(np.diff(cube[s:e], axis=0), axis=1).sum() for s, e in bounds]

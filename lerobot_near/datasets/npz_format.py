@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_near.envs.layout import ACTION_NAMES
+from lerobot_near.envs.layout import ACTION_NAMES, dims_of_groups
 
 
 @dataclass(frozen=True)
@@ -67,17 +67,10 @@ class NpzLayout:
 
     def state_dims(self, group: str) -> list[int]:
         """Indices of the state dims named ``<group>.*`` (or exactly ``group``), e.g. ``cube_pos`` -> [19, 20, 21]."""
-        return _dims_named(self.state_names, group)
+        return dims_of_groups(self.state_names, [group])
 
 
 ACTION_DIM = len(ACTION_NAMES)
-
-
-def _dims_named(names, group: str) -> list[int]:
-    dims = [i for i, name in enumerate(names) if name == group or name.startswith(group + ".")]
-    if not dims:
-        raise KeyError(f"no state dim is named {group!r}; the groups are {sorted({n.split('.')[0] for n in names})}")
-    return dims
 
 
 class DatasetFormatError(ValueError):
