@@ -121,6 +121,44 @@ def test_save_load_round_trip_gives_identical_actions(trained, tmp_path):
     assert loaded.plan_log[0]["energies"].shape == (2, len(cfg.planning_goal_indices), 1)
 
 
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        # uniform tokens every 2 steps, K = 4: token 1 (2 then 1 step away), then token 2
+        (dict(n_action_steps=4), [(1, 2), (1, 1), (2, 2), (2, 1)]),
+        # widening offsets 2, 4, 8, ...: the same first tokens, then a replan before the 4-step gap
+        (dict(future_offsets=[2, 4, 8, 12, 20], n_action_steps=4), [(1, 2), (1, 1), (2, 2), (2, 1)]),
+        (dict(future_offsets=[1, 2, 3, 6, 10], n_action_steps=3), [(1, 1), (2, 1), (3, 1)]),
+    ],
+)
+def test_actions_head_for_the_next_planned_token_between_replans(tiny_dataset, overrides, expected):
+    """Eq. 13 between plans: each step acts toward the next planned token, with its remaining distance."""
+    ds, _ = tiny_dataset
+    policy, pre, _ = make_tiny_policy(ds, **overrides)
+    cfg = policy.config
+    assert policy.token_offsets.tolist() == cfg.token_offsets == [0, *(cfg.future_offsets or [2, 4, 6, 8, 10])]
+    assert cfg.drop_n_last_frames == cfg.token_offsets[-1]
+    calls = []
+    acting = policy._acting_modules()[1]
+    original = acting.forward
+
+    def record(state, target, fraction):
+        calls.append((target.clone(), fraction.clone()))
+        return original(state, target, fraction)
+
+    acting.forward = record
+    policy.reset()
+    with torch.inference_mode():
+        for i in range(len(expected)):
+            policy.select_action(pre(_obs(i)))
+        first_plan = policy._plan
+        policy.select_action(pre(_obs(len(expected))))
+    assert [e["step"] for e in policy.plan_log] == [0, len(expected)]  # a fresh plan exactly every K steps
+    for (target, fraction), (token, gap) in zip(calls[: len(expected)], expected, strict=True):
+        assert torch.equal(target, first_plan.trajectory[:, token])
+        assert torch.allclose(fraction, torch.full_like(fraction, gap / cfg.state_stride))
+
+
 def test_select_action_without_goal_names_the_fix(trained):
     policy, pre, *_ = trained
     policy.reset()
@@ -173,6 +211,10 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
         (dict(n_action_steps=500), "longer than the plan"),  # tiny: 5 tokens x stride 2 = 10 env steps
         (dict(n_heads=3), "divisible by n_heads"),
         (dict(train_goal_index_range=(4, 2)), "train_goal_index_range"),
+        (dict(future_offsets=[2, 4, 8, 12]), "must be 5"),  # tiny: horizon 6 - prefix 1 tokens
+        (dict(future_offsets=[2, 4, 4, 8, 12]), "strictly increasing"),
+        (dict(future_offsets=[2, 4, 8, 12, 20], n_action_steps=5), "step 4 after a plan heads for a token 4"),
+        (dict(future_offsets=[3, 4, 8, 12, 20]), "beyond the inverse model's state_stride=2"),
     ],
 )
 def test_config_rejects_bad_knobs(bad, message):

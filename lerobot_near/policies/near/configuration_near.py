@@ -18,6 +18,9 @@ Departures from the paper's description (measured effects: README "Departures", 
 * ``n_action_steps = state_stride``: replanning as the plan's next token is reached.
 * ``use_ema``: planning and acting with an average of the weights; ``learnable_step_size``: eta is learnt.
 * Strided tokens (``state_stride``): a token every 8 env steps, so 16 tokens cover 120 steps.
+* ``future_offsets`` (the suite's long-horizon configs): tokens whose spacing widens with the distance from
+  the current state, so one window spans a 500-750-step task; the inverse model still only ever bridges the
+  first gaps, which stay ``state_stride`` long.
 * The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
@@ -44,6 +47,11 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     state_stride: int = 8
     # P fixed prefix tokens (the current state last); the 28-d state already holds joint velocities.
     prefix_length: int = 1
+    # Env-step offsets of the tokens after the current state (horizon - prefix_length increasing numbers);
+    # None means k * state_stride. Gaps that widen with the distance (8, 16, ..., 48, 64, ..., 432) let one
+    # window of 16 tokens reach goals 400+ steps away while its first tokens stay one inverse-dynamics gap
+    # apart: the long-horizon suite's configs use them (a departure, see the module docstring).
+    future_offsets: list[int] | None = None
 
     # --- Training mask and corruption (Eq. 3) ---------------------------------------------------------
     # Goal token range used in training, inclusive; None means every token after the first free one
@@ -160,11 +168,29 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
         if self.samples_per_candidate < 1:
             raise ConfigError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
-        span = (L - P) * self.state_stride
+        if self.future_offsets is not None:
+            offsets = list(self.future_offsets)
+            if len(offsets) != L - P or any(b <= a for a, b in zip([0, *offsets], offsets, strict=False)):
+                raise ConfigError(
+                    f"future_offsets={offsets} must be {L - P} (horizon - prefix_length) strictly increasing "
+                    "positive env-step offsets, one per token after the current state."
+                )
+        # Between replanning calls the policy heads for the next planned token; the inverse model was trained
+        # on gaps of 1..state_stride steps, so no step before the next plan may face a longer one.
+        future = self.token_offsets[P:]
+        span = future[-1]
         if self.n_action_steps > span:
             raise ConfigError(
-                f"n_action_steps={self.n_action_steps} is longer than the plan ({L - P} tokens x state_stride "
-                f"{self.state_stride} = {span} env steps), so the policy would act past its plan: use <= {span}."
+                f"n_action_steps={self.n_action_steps} is longer than the plan ({span} env steps), so the policy "
+                f"would act past its plan: use <= {span}."
+            )
+        too_far = [s for s in range(self.n_action_steps) if self.next_token(s)[1] > self.state_stride]
+        if too_far:
+            raise ConfigError(
+                f"With future_offsets={future} and n_action_steps={self.n_action_steps}, step {too_far[0]} after "
+                f"a plan heads for a token {self.next_token(too_far[0])[1]} env steps away, beyond the inverse "
+                f"model's state_stride={self.state_stride}: replan sooner (lower n_action_steps) or keep the "
+                "first gaps <= state_stride."
             )
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
@@ -192,8 +218,20 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
 
     @property
     def token_offsets(self) -> list[int]:
-        """Env-step offset of each token from the current state (prefix tokens are negative)."""
-        return [(k - (self.prefix_length - 1)) * self.state_stride for k in range(self.horizon)]
+        """Env-step offset of each token from the current state (prefix tokens are negative or zero)."""
+        P = self.prefix_length
+        past = [(k - (P - 1)) * self.state_stride for k in range(P)]
+        if self.future_offsets is None:
+            return past + [(k - (P - 1)) * self.state_stride for k in range(P, self.horizon)]
+        return past + [int(o) for o in self.future_offsets]
+
+    def next_token(self, steps_since_plan: int) -> tuple[int, int]:
+        """The planned token the policy heads for ``steps_since_plan`` steps after a plan, and its distance."""
+        offsets = self.token_offsets
+        for k in range(self.prefix_length, self.horizon):
+            if offsets[k] > steps_since_plan:
+                return k, offsets[k] - steps_since_plan
+        return self.horizon - 1, max(offsets[-1] - steps_since_plan, 1)
 
     @property
     def drop_n_last_frames(self) -> int:

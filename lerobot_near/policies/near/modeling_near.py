@@ -85,12 +85,11 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         if not short:
             return
         what = (
-            f"NEaR's window spans {need} frames ((horizon - prefix_length) x state_stride + 1 = "
-            f"({cfg.horizon} - {cfg.prefix_length}) x {cfg.state_stride} + 1), but episode(s) "
+            f"NEaR's window spans {need} frames (its last token's offset {cfg.drop_n_last_frames} + 1), but episode(s) "
             f"{short[:10]}{' ...' if len(short) > 10 else ''} of {dataset_meta.repo_id} are shorter"
         )
         fix = (
-            "lower --policy.horizon or --policy.state_stride, or collect longer episodes "
+            "lower --policy.horizon, --policy.state_stride or --policy.future_offsets, or collect longer episodes "
             "(lerobot-near-collect --episode_length)"
         )
         if len(short) == len(lengths):
@@ -261,8 +260,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
         """Eq. 13 from any step after the plan: head for the next planned token, j steps away."""
         cfg = self.config
-        token = min(cfg.prefix_length + steps_since_plan // cfg.state_stride, cfg.horizon - 1)
-        gap = cfg.state_stride - steps_since_plan % cfg.state_stride
+        token, gap = cfg.next_token(steps_since_plan)
         fraction = torch.full((state.shape[0],), gap / cfg.state_stride, device=state.device)
         inverse_dynamics = self._acting_modules()[1]
         action = inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)

@@ -192,7 +192,7 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
         "```",
         "",
         f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, horizon {config.horizon}, "
-        f"stride {config.state_stride}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
+        f"tokens at env-step offsets {config.token_offsets}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
         f"{config.n_action_steps} steps; weights: {facts.get('weights', 'as saved by the training run')}. It plans in "
         "fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
