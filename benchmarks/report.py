@@ -83,28 +83,36 @@ def _mean_r2(values: list[float | None]) -> str:
 
 
 def suite_table(by: dict) -> list[str]:
-    """NEaR and GCIQL on the suite datasets beside OGBench's GCIQL and the strongest published number."""
+    """NEaR (one row per recipe: the shipped config and each ``--tag`` variant) and GCIQL on the suite datasets,
+    beside OGBench's GCIQL and the strongest published number."""
+
+    def cell(runs: list[dict]) -> str:
+        if not runs:
+            return "–"
+        minutes = [m for m in map(training_minutes, runs) if m]
+        about = [f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"] + ([f"{np.mean(minutes):.0f} min"] if minutes else [])
+        return f"**{_mean_std([r['final']['overall'] for r in runs])}** ({', '.join(about)})"
+
     rows = []
     for name in SUITE:
-        found = {key: runs for key, runs in by.items() if key[1] == name}
+        found = [r for key, rs in by.items() if key[1] == name for r in rs if not r.get("implementation")]
         if not found:
             continue
-        cells = {}
-        for method in ("near", "gciql"):
-            runs = [r for key, rs in found.items() if key[0] == method for r in rs if not r.get("implementation")]
-            if runs:
-                minutes = [m for m in map(training_minutes, runs) if m]
-                about = [f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"] + ([f"{np.mean(minutes):.0f} min"] if minutes else [])
-                cells[method] = f"**{_mean_std([r['final']['overall'] for r in runs])}** ({', '.join(about)})"
+        gciql = cell([r for r in found if r["method"] == "gciql" and not r.get("tag")])
+        near_tags = sorted({r.get("tag", "") for r in found if r["method"] == "near"}) or [""]
         ref = SUITE_REFERENCES[name]
-        rows.append(f"| {name} | {cells.get('near', '–')} | {cells.get('gciql', '–')} | {ref['gciql_ogbench']} | "
-                    f"{ref['best']} ({ref['best_method']}) |")  # fmt: skip
+        for tag in near_tags:
+            near = cell([r for r in found if r["method"] == "near" and r.get("tag", "") == tag])
+            recipe = f"`--tag={tag}`" if tag else "shipped config"
+            rows.append(f"| {name} | {recipe} | {near} | {gciql} | {ref['gciql_ogbench']} | "
+                        f"{ref['best']} ({ref['best_method']}) |")  # fmt: skip
     if not rows:
         return []
     return [
         "", "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a GPU, "
         "8 seeds; ../shared/reference/ogbench-suite.md):", "",
-        "| dataset | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |", "|---|---|---|---|---|",
+        "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |",
+        "|---|---|---|---|---|---|",
         *rows,
     ]  # fmt: skip
 

@@ -94,6 +94,20 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     assert "| 10 × 4 | 40 | 59 | 1 |" in jax_row and "**20**" in jax_row
 
 
+def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(tmp_path):
+    _fake_run(tmp_path, "near", "cube-double-play", 0, [70, 0, 0, 0, 0], train_wall_s=3600.0)
+    _fake_run(tmp_path, "near", "cube-double-play", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0)
+    _fake_run(tmp_path, "near", "cube-double-play", 1, [90, 30, 40, 10, 20], tag="-wide", train_wall_s=3660.0)
+    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [50, 10, 0, 0, 0], train_wall_s=3600.0)
+    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, tag="-ogbench-jax", implementation="OGBench JAX")
+    report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
+    rows = [r for r in (tmp_path / "results.md").read_text().splitlines() if r.startswith("| cube-double-play |")]
+    assert rows == [
+        "| cube-double-play | shipped config | **14** (1 seed, 60 min) | **12** (1 seed, 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |",
+        "| cube-double-play | `--tag=-wide` | **39 ± 1** (2 seeds, 60 min) | **12** (1 seed, 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |",
+    ], rows
+
+
 # The three CPUs this project has run on, as /proc/cpuinfo lists them (flags abridged, order kept).
 CPUINFO = {
     "AMD EPYC, avx512_bf16": ("AMD EPYC 9R14", "fpu sse2 avx fma avx2 avx512f avx512dq avx512_bf16 avx512_vnni", True),
