@@ -9,6 +9,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from datetime import datetime
 from pathlib import Path
 
@@ -32,13 +33,44 @@ def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
     print(f"$ {' '.join(cmd)}", flush=True)
     with open(log, "w") as f:
         proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    if proc.returncode:
+    _fail_loudly(proc.returncode, log)
+
+
+def _fail_loudly(returncode: int, log: Path) -> None:
+    if returncode:
         text = log.read_text()
         # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
         causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
         raise RuntimeError(
-            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
+            f"command failed ({returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
         )
+
+
+def run_watched(cmd: list[str], log: Path, env: dict | None, watch, poll_s: float = 2.0):
+    """``run`` that calls ``watch()`` every ``poll_s`` while the command runs: when it returns something other
+    than None, the command is stopped and that value returned (None if the command ended by itself)."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    print(f"$ {' '.join(cmd)}", flush=True)
+    with open(log, "w") as f:
+        proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+        try:
+            while proc.poll() is None:
+                verdict = watch()
+                if verdict is not None:
+                    proc.terminate()
+                    try:
+                        proc.wait(timeout=60)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+                        proc.wait()
+                    return verdict
+                time.sleep(poll_s)
+        finally:
+            if proc.poll() is None:  # this process is being stopped: do not leave the training behind
+                proc.kill()
+                proc.wait()
+    _fail_loudly(proc.returncode, log)
+    return None
 
 
 LOG_LINE = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)")

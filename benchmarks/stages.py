@@ -21,7 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
+from benchmarks.common import (
+    BIN,
+    ROOT,
+    checkpoints,
+    evaluate,
+    git_revision,
+    parse_train_log,
+    run,
+    run_watched,
+)
 from benchmarks.datasets import config_name, env_id, split_dataset
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
@@ -29,6 +38,8 @@ from lerobot_near.hardware import machine_info
 # The two calibration probes' step counts: long enough that the difference of their wall-clocks (about 2 minutes of
 # NEaR at 0.27 s/step) is not dominated by noise.
 PROBE_STEPS = (50, 450)
+# A wall-clock run whose measured rate projects a training time further than this from the budget is corrected.
+STEP_RATE_TOLERANCE = 0.01
 STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
@@ -109,6 +120,46 @@ class Run:
             cmd.append(f"--policy.batch_multiplier={self.budget.batch_multiplier[self.method]}")
         return cmd + list(self.args.train_args)
 
+    def _resume_command(self, train_config: Path, steps: int) -> list[str]:
+        return [str(BIN / "lerobot-train"), f"--config_path={train_config}", "--resume=true", f"--steps={steps}"]
+
+    def _step_rate_check(self, attempts: list[dict], log_freq: int):
+        """The watch of a wall-clock budget's training attempt: at its first checkpoint, the steady s/step from
+        LeRobot's own log lines (their timestamps, the first line left out as warm-up) projects the run's total
+        training time. Within ``STEP_RATE_TOLERANCE`` of the budget it lets the run go on; otherwise it returns
+        the step count that fills the budget at that rate, and the stage resumes from the checkpoint with it
+        (LeRobot rebuilds the learning-rate schedule for the new ``--steps``, so it still ends at the last step).
+        The calibration's probes ran beside whatever the other core was doing then; this measures the run itself.
+        """
+        attempt, budget = attempts[-1], self.budget.train_seconds
+        spent = sum(a["end"] - a["start"] for a in attempts[:-1])
+        train_dir, log, start_step = self.run_dir / "train", Path(attempt["log"]), attempt["resumed_from"]
+        done = False
+
+        def check() -> int | None:
+            nonlocal done
+            last = train_dir / "checkpoints" / "last"
+            saved = [s for s in checkpoints(train_dir) if s > start_step]
+            if done or not saved or not (last / "training_state").exists() or int(last.resolve().name) != max(saved):
+                return None
+            done, checkpoint = True, max(saved)
+            points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
+            if len(points) < 3 or points[-1]["time"] <= points[1]["time"]:
+                attempt["step_rate_check"] = {"at_step": checkpoint, "skipped": "too few log lines before it"}
+                return None
+            rate = (points[-1]["time"] - points[1]["time"]) / (points[-1]["step"] - points[1]["step"])
+            startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * rate, 0.0)
+            projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
+            record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}
+            attempt["step_rate_check"] = record
+            if abs(projected / budget - 1) <= STEP_RATE_TOLERANCE:
+                return None
+            left = budget - spent - (time.time() - attempt["start"]) - startup
+            record["corrected_steps"] = checkpoint + max(int(left / rate), 1)
+            return record["corrected_steps"]
+
+        return check
+
     # --- stages ---------------------------------------------------------------------------------------------
     def calibrate(self) -> dict | None:
         """The step count that fills ``budget.train_seconds``, from two short lerobot-train probes with the run's
@@ -166,7 +217,8 @@ class Run:
             if interrupted:  # it ended when its log was last written
                 log_path = Path(interrupted["log"])
                 interrupted["end"] = log_path.stat().st_mtime if log_path.exists() else interrupted["start"]
-            cmd = [str(BIN / "lerobot-train"), f"--config_path={last_saved}", "--resume=true"]
+            steps = attempts[-1].get("steps", steps) if attempts else steps  # a corrected count stays corrected
+            cmd = self._resume_command(last_saved, steps)
             log = self.run_dir / f"train.resume{len(attempts)}.log"
             resumed_from = max(checkpoints(train_dir))
         else:  # a first start, or interrupted before its first checkpoint: start over in a clean folder
@@ -174,17 +226,28 @@ class Run:
                 shutil.rmtree(train_dir)
             attempts, resumed_from = [], 0
             cmd = self.train_command(steps, train_dir, log_freq, save_frequency(steps, self.budget.checkpoints))
-        attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "end": None})
-        write_text_atomic(attempts_path, json.dumps(attempts))
-        run(cmd, log, self.env)
-        attempts[-1]["end"] = time.time()
-        write_text_atomic(attempts_path, json.dumps(attempts))
+        while True:
+            attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "steps": steps, "end": None})
+            write_text_atomic(attempts_path, json.dumps(attempts))
+            checked = any("step_rate_check" in a for a in attempts)
+            watch = None if checked or not self.budget.train_seconds else self._step_rate_check(attempts, log_freq)
+            corrected = run_watched(cmd, log, self.env, watch) if watch else run(cmd, log, self.env)
+            attempts[-1]["end"] = time.time()
+            write_text_atomic(attempts_path, json.dumps(attempts))
+            if corrected is None:
+                break
+            # stopped just after a checkpoint, whose step count did not fit the budget: resume it with one that does
+            steps, resumed_from = corrected, max(checkpoints(train_dir))
+            cmd = self._resume_command(last_saved, steps)
+            log = self.run_dir / f"train.resume{len(attempts)}.log"
         record = {
             "steps": steps, "log_freq": log_freq, "wall_s": sum(a["end"] - a["start"] for a in attempts),
             # the largest child so far: the training process, unless an earlier run of this invocation was larger
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
-            # an attempt's log lines: every log_freq steps after the checkpoint it resumed from
-            "log": [p for a in attempts for p in parse_train_log(Path(a["log"]), log_freq, a["resumed_from"])],
+            # an attempt's log lines: every log_freq steps after the checkpoint it resumed from, up to the one the
+            # next attempt resumed from (an attempt stopped for its step count, or killed, trained a little past it)
+            "log": [p for a, until in zip(attempts, [b["resumed_from"] for b in attempts[1:]] + [steps], strict=True)
+                    for p in parse_train_log(Path(a["log"]), log_freq, a["resumed_from"]) if p["step"] <= until],
             "resumed": len(attempts) - 1, "attempts": attempts,
         }  # fmt: skip
         write_text_atomic(path, json.dumps(record))
