@@ -114,6 +114,58 @@ def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, 
     return out
 
 
+def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: str, use_amp: bool, top: int = 15) -> dict:
+    """Where a training step's time goes: torch.profiler's self time per op over ``steps`` steps (after one
+    warm-up step), and, for every matmul shape the step runs, its achieved GFLOP/s inside the step against the
+    same matmul timed alone (the peak at the step's own shapes)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
+    policy.train()
+
+    def step():
+        batch = training_batch(policy, batch_size, device)
+        with autocast(device, use_amp):
+            loss, _ = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    step()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        for _ in range(steps):
+            step()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    ops = sorted(events, key=lambda e: -e.self_cpu_time_total)[:top]
+    table = [{"op": e.key, "share": e.self_cpu_time_total / total, "calls_per_step": e.count / steps,
+              "ms_per_step": e.self_cpu_time_total / 1e3 / steps} for e in ops]  # fmt: skip
+    dtype = torch.bfloat16 if use_amp else torch.float32
+    shapes = []
+    for e in prof.key_averages(group_by_input_shape=True):
+        if e.key not in ("aten::mm", "aten::bmm", "aten::addmm") or not e.input_shapes:
+            continue
+        dims = [tuple(d) for d in e.input_shapes if d]
+        if e.key == "aten::addmm":
+            dims = dims[1:3]
+        if len(dims) < 2 or len(dims[0]) != len(dims[1]):
+            continue
+        (*batch_dims, m, k), n = dims[0], dims[1][-1]
+        flop = 2 * m * k * n * int(np.prod(batch_dims or [1]))
+        in_step = flop * e.count / (e.self_cpu_time_total / 1e6) / 1e9
+        a = torch.randn(*batch_dims, m, k, dtype=dtype, device=device)
+        b = torch.randn(*batch_dims, k, n, dtype=dtype, device=device)
+        a @ b
+        t, reps = time.perf_counter(), 50
+        for _ in range(reps):
+            a @ b
+        alone = flop * reps / (time.perf_counter() - t) / 1e9
+        shapes.append({"op": e.key, "shape": f"{'x'.join(map(str, [*batch_dims, m]))} @ {k}x{n}",
+                       "share": e.self_cpu_time_total / total, "gflops_in_step": in_step, "gflops_alone": alone})  # fmt: skip
+    shapes.sort(key=lambda r: -r["share"])
+    return {"profile_ops": table, "profile_matmul_shapes": shapes[:top], "profile_steps": steps}
+
+
 def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, use_amp: bool = False) -> dict:
     policy.eval()
     policy.reset()
@@ -150,6 +202,8 @@ def main():
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--use_amp", action="store_true", help="bf16 autocast (pays off only with native bf16: avx512_bf16/amx)")
     p.add_argument("--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak")
+    p.add_argument("--profile", action="store_true", help="also profile the training step: time per op, and each "
+                   "matmul shape's GFLOP/s in the step against the same matmul alone")
     args, rest = p.parse_known_args()
     overrides = {}
     for item in rest:  # --policy.<field>=<json value>
@@ -168,6 +222,8 @@ def main():
         achieved = flops / result["train_s_per_step"] / 1e9
         result.update(train_gflop_per_step=flops / 1e9, train_gflops_achieved=achieved, matmul_peak_gflops=peak,
                       fraction_of_peak=achieved / peak)  # fmt: skip
+    if args.profile:
+        result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     print(json.dumps(result, indent=1))
 
 
