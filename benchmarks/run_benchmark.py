@@ -108,14 +108,26 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--train_args", nargs="*", default=[], help="extra lerobot-train flags of a variant, e.g. "
                    "--train_args=--policy.num_train_refine_steps=1 (give it a --tag)")
     p.add_argument("--train_seconds", type=float, default=None, help="override the budget's training wall-clock")
+    p.add_argument("--eval_episodes", type=int, default=None,
+                   help="override the budget's episodes per task on the final checkpoint (a quick look: give it a --tag)")
+    p.add_argument("--curve_episodes", type=int, default=None,
+                   help="override the budget's episodes per task on the other checkpoints (0: evaluate only the final one)")
     p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
                    help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     args = p.parse_args(argv)
     budget = BUDGETS[args.budget]
     if args.train_seconds:
         budget = replace(budget, train_seconds=args.train_seconds)
-    if (args.train_args or args.train_seconds) and not args.tag:
-        p.error("a variant (--train_args / --train_seconds) needs a --tag, so its rows stay apart")
+    if args.eval_episodes is not None:
+        if args.eval_episodes < 1:
+            p.error("--eval_episodes must be >= 1: the final checkpoint is what a row reports")
+        budget = replace(budget, eval_episodes=args.eval_episodes)
+    if args.curve_episodes is not None:
+        budget = replace(budget, curve_episodes=max(args.curve_episodes, 0))
+    overrides = args.train_args or args.train_seconds or args.eval_episodes is not None or args.curve_episodes is not None
+    if overrides and not args.tag:
+        p.error("a variant (--train_args / --train_seconds / --eval_episodes / --curve_episodes) needs a --tag, "
+                "so its rows stay apart")
     if bad := [d for d in args.datasets.split(",") if d not in DATASETS]:
         p.error(f"--datasets: unknown dataset(s) {bad}; the datasets are {', '.join(DATASETS)}")
     rerun = [s for s in args.rerun.split(",") if s]

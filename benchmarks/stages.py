@@ -258,6 +258,8 @@ class Run:
         curve = []
         for step, ckpt in checkpoints(self.run_dir / "train").items():
             episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
+            if not episodes:  # a budget without a curve evaluates its final checkpoint only
+                continue
             res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env,
                            task=env_id(self.dataset))
             curve.append({"step": step, "episodes_per_task": episodes, **res})

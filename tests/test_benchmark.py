@@ -185,6 +185,24 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
             assert budget.samples_per_step(method) == 1024
 
 
+@pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900"])
+def test_a_budget_override_needs_a_tag(tmp_path, capsys, flag):
+    with pytest.raises(SystemExit):
+        run_benchmark.main(["--stages=report", flag, f"--report_dir={tmp_path}"])
+    assert "needs a --tag" in capsys.readouterr().err
+
+
+def test_a_budget_without_a_curve_evaluates_only_its_final_checkpoint(tmp_path, monkeypatch):
+    for step in (5, 10):
+        (tmp_path / "run" / "train" / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+    evaluated = []
+    monkeypatch.setattr(stages, "evaluate", lambda ckpt, out, episodes, *a, **k: evaluated.append((ckpt.parent.name, episodes)) or {})
+    budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3, curve_episodes=0)
+    args = argparse.Namespace(device="cpu")
+    stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {}).evaluate(10)
+    assert evaluated == [("000010", 3)]
+
+
 def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", "--rerun=evalute", f"--report_dir={tmp_path}"])
