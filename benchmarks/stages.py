@@ -125,7 +125,7 @@ class Run:
 
     def _step_rate_check(self, attempts: list[dict], log_freq: int):
         """The watch of a wall-clock budget's training attempt: at its first checkpoint, the steady s/step from
-        LeRobot's own log lines (their timestamps, the first line left out as warm-up) projects the run's total
+        LeRobot's own log lines (from the first line's timestamp on, so start-up and warm-up stay out) projects the run's total
         training time. Within ``STEP_RATE_TOLERANCE`` of the budget it lets the run go on; otherwise it returns
         the step count that fills the budget at that rate, and the stage resumes from the checkpoint with it
         (LeRobot rebuilds the learning-rate schedule for the new ``--steps``, so it still ends at the last step).
@@ -144,10 +144,10 @@ class Run:
                 return None
             done, checkpoint = True, max(saved)
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
-            if len(points) < 3 or points[-1]["time"] <= points[1]["time"]:
+            if len(points) < 2 or points[-1]["time"] <= points[0]["time"]:
                 attempt["step_rate_check"] = {"at_step": checkpoint, "skipped": "too few log lines before it"}
                 return None
-            rate = (points[-1]["time"] - points[1]["time"]) / (points[-1]["step"] - points[1]["step"])
+            rate = (points[-1]["time"] - points[0]["time"]) / (points[-1]["step"] - points[0]["step"])
             startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * rate, 0.0)
             projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
             record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}

@@ -294,7 +294,7 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 
 @pytest.mark.slow
 def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_path, tiny_dataset):
-    """Calibrated to 4x the steps its budget holds, the stage measures the run's rate at its first checkpoint,
+    """Calibrated to twice the steps its budget holds, the stage measures the run's rate at its first checkpoint,
     resumes from it with the count that fills the budget, and the learning rate still ends at the last step."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
@@ -303,18 +303,19 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
                               train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2",
                                           "--policy.dim_model=16", "--policy.n_layers=1", "--policy.n_heads=2"])  # fmt: skip
-    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=4, train_seconds=40.0)
+    # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
+    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=6, train_seconds=60.0)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), tmp_path / "run", args, env)
     # the rate of this machine now, from a probe as the calibration would take it
     probe = run.calibrate()
-    too_many = 4 * probe["steps"]
+    too_many = 2 * int(budget.train_seconds / probe["s_per_step"])  # (the smoke budget caps probe["steps"] at 20)
     record = run.train(too_many)
     first, second = record["attempts"]
     check = first["step_rate_check"]
-    assert check["projected_s"] > 2 * budget.train_seconds  # left alone, the run would have taken 4x its budget
+    assert check["projected_s"] > 1.5 * budget.train_seconds  # left alone, the run would have taken ~2x its budget
     assert record["steps"] == second["steps"] == check["corrected_steps"] < too_many
     assert second["resumed_from"] == check["at_step"] and record["resumed"] == 1
-    assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["wall_s"]
+    assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["attempts"]
     assert max(common.checkpoints(run.run_dir / "train")) == record["steps"]
     assert record["log"][-1]["step"] <= record["steps"] and all(  # one log line per step count, no repeats
         a["step"] < b["step"] for a, b in zip(record["log"], record["log"][1:], strict=False))
