@@ -27,34 +27,16 @@ def subprocess_env(threads: int = 0) -> dict:
     return env
 
 
-def run(cmd: list[str], log: Path, env: dict | None = None) -> None:
-    """Run a command, teeing its output to ``log``; fail loudly with the log's tail."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    print(f"$ {' '.join(cmd)}", flush=True)
-    with open(log, "w") as f:
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
-    _fail_loudly(proc.returncode, log)
-
-
-def _fail_loudly(returncode: int, log: Path) -> None:
-    if returncode:
-        text = log.read_text()
-        # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
-        causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
-        raise RuntimeError(
-            f"command failed ({returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
-        )
-
-
-def run_watched(cmd: list[str], log: Path, env: dict | None, watch, poll_s: float = 2.0):
-    """``run`` that calls ``watch()`` every ``poll_s`` while the command runs: when it returns something other
-    than None, the command is stopped and that value returned (None if the command ended by itself)."""
+def run(cmd: list[str], log: Path, env: dict | None = None, watch=None, poll_s: float = 2.0):
+    """Run a command, teeing its output to ``log``; fail loudly with the log's tail. With ``watch``, it is called
+    every ``poll_s`` while the command runs: when it returns something other than None, the command is stopped
+    and that value returned (None when the command ended by itself)."""
     log.parent.mkdir(parents=True, exist_ok=True)
     print(f"$ {' '.join(cmd)}", flush=True)
     with open(log, "w") as f:
         proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
         try:
-            while proc.poll() is None:
+            while watch is not None and proc.poll() is None:
                 verdict = watch()
                 if verdict is not None:
                     proc.terminate()
@@ -62,14 +44,21 @@ def run_watched(cmd: list[str], log: Path, env: dict | None, watch, poll_s: floa
                         proc.wait(timeout=60)
                     except subprocess.TimeoutExpired:
                         proc.kill()
-                        proc.wait()
+                    proc.wait()
                     return verdict
                 time.sleep(poll_s)
+            proc.wait()
         finally:
-            if proc.poll() is None:  # this process is being stopped: do not leave the training behind
+            if proc.poll() is None:  # this process is being stopped: do not leave the command behind
                 proc.kill()
                 proc.wait()
-    _fail_loudly(proc.returncode, log)
+    if proc.returncode:
+        text = log.read_text()
+        # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
+        causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
+        raise RuntimeError(
+            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
+        )
     return None
 
 

@@ -123,7 +123,9 @@ def main(argv: list[str] | None = None) -> None:
             p.error("--eval_episodes must be >= 1: the final checkpoint is what a row reports")
         budget = replace(budget, eval_episodes=args.eval_episodes)
     if args.curve_episodes is not None:
-        budget = replace(budget, curve_episodes=max(args.curve_episodes, 0))
+        if args.curve_episodes < 0:
+            p.error("--curve_episodes must be >= 0 (0: evaluate only the final checkpoint)")
+        budget = replace(budget, curve_episodes=args.curve_episodes)
     overrides = args.train_args or args.train_seconds or args.eval_episodes is not None or args.curve_episodes is not None
     if overrides and not args.tag:
         p.error("a variant (--train_args / --train_seconds / --eval_episodes / --curve_episodes) needs a --tag, "

@@ -73,9 +73,9 @@ def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_a
     return float(counter.total)
 
 
-def matmul_peak_gflops(device: str, dtype: torch.dtype, n: int = 1024, reps: int = 10) -> float:
-    """Achieved GFLOP/s of a large square matmul: the practical peak of this core (per torch thread count)."""
-    a, b = torch.randn(n, n, device=device, dtype=dtype), torch.randn(n, n, device=device, dtype=dtype)
+def matmul_gflops(a_shape: tuple, b_shape: tuple, dtype: torch.dtype, device: str, reps: int = 10) -> float:
+    """Achieved GFLOP/s of one matmul of these shapes, timed alone on this core (per torch thread count)."""
+    a, b = torch.randn(*a_shape, device=device, dtype=dtype), torch.randn(*b_shape, device=device, dtype=dtype)
     a @ b
     if device == "cuda":
         torch.cuda.synchronize()
@@ -84,7 +84,25 @@ def matmul_peak_gflops(device: str, dtype: torch.dtype, n: int = 1024, reps: int
         a @ b
     if device == "cuda":
         torch.cuda.synchronize()
-    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
+    flop = 2 * a_shape[-2] * a_shape[-1] * b_shape[-1] * int(np.prod(a_shape[:-2] or [1]))
+    return flop * reps / (time.perf_counter() - t) / 1e9
+
+
+def matmul_peak_gflops(device: str, dtype: torch.dtype, n: int = 1024, reps: int = 10) -> float:
+    """A large square matmul: the practical peak of this core."""
+    return matmul_gflops((n, n), (n, n), dtype, device, reps)
+
+
+def training_step(policy: NEaRPolicy, opt, batch_size: int, device: str, use_amp: bool) -> None:
+    """One step as lerobot-train runs it: forward (the refinement's second-order autograd inside), backward,
+    clipping, the optimizer."""
+    batch = training_batch(policy, batch_size, device)
+    with autocast(device, use_amp):
+        loss, _ = policy.forward(batch)
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
+    opt.step()
 
 
 def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False) -> dict:
@@ -92,16 +110,10 @@ def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, 
     policy.train()
     times = []
     for i in range(warmup + steps):
-        batch = training_batch(policy, batch_size, device)
         if device == "cuda":
             torch.cuda.synchronize()
         t = time.perf_counter()
-        with autocast(device, use_amp):
-            loss, _ = policy.forward(batch)
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
-        opt.step()
+        training_step(policy, opt, batch_size, device, use_amp)
         if device == "cuda":
             torch.cuda.synchronize()
         if i >= warmup:
@@ -122,19 +134,10 @@ def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: st
 
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
     policy.train()
-
-    def step():
-        batch = training_batch(policy, batch_size, device)
-        with autocast(device, use_amp):
-            loss, _ = policy.forward(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-
-    step()
+    training_step(policy, opt, batch_size, device, use_amp)
     with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
         for _ in range(steps):
-            step()
+            training_step(policy, opt, batch_size, device, use_amp)
     events = prof.key_averages()
     total = sum(e.self_cpu_time_total for e in events)
     ops = sorted(events, key=lambda e: -e.self_cpu_time_total)[:top]
@@ -153,13 +156,7 @@ def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: st
         (*batch_dims, m, k), n = dims[0], dims[1][-1]
         flop = 2 * m * k * n * int(np.prod(batch_dims or [1]))
         in_step = flop * e.count / (e.self_cpu_time_total / 1e6) / 1e9
-        a = torch.randn(*batch_dims, m, k, dtype=dtype, device=device)
-        b = torch.randn(*batch_dims, k, n, dtype=dtype, device=device)
-        a @ b
-        t, reps = time.perf_counter(), 50
-        for _ in range(reps):
-            a @ b
-        alone = flop * reps / (time.perf_counter() - t) / 1e9
+        alone = matmul_gflops(dims[0], (*batch_dims, k, n), dtype, device, reps=50)
         shapes.append({"op": e.key, "shape": f"{'x'.join(map(str, [*batch_dims, m]))} @ {k}x{n}",
                        "share": e.self_cpu_time_total / total, "gflops_in_step": in_step, "gflops_alone": alone})  # fmt: skip
     shapes.sort(key=lambda r: -r["share"])

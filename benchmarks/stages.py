@@ -21,16 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import (
-    BIN,
-    ROOT,
-    checkpoints,
-    evaluate,
-    git_revision,
-    parse_train_log,
-    run,
-    run_watched,
-)
+from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
 from benchmarks.datasets import config_name, env_id, split_dataset
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
@@ -231,7 +222,7 @@ class Run:
             write_text_atomic(attempts_path, json.dumps(attempts))
             checked = any("step_rate_check" in a for a in attempts)
             watch = None if checked or not self.budget.train_seconds else self._step_rate_check(attempts, log_freq)
-            corrected = run_watched(cmd, log, self.env, watch) if watch else run(cmd, log, self.env)
+            corrected = run(cmd, log, self.env, watch)
             attempts[-1]["end"] = time.time()
             write_text_atomic(attempts_path, json.dumps(attempts))
             if corrected is None:

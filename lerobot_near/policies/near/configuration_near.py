@@ -219,19 +219,16 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     @property
     def token_offsets(self) -> list[int]:
         """Env-step offset of each token from the current state (prefix tokens are negative or zero)."""
-        P = self.prefix_length
-        past = [(k - (P - 1)) * self.state_stride for k in range(P)]
-        if self.future_offsets is None:
-            return past + [(k - (P - 1)) * self.state_stride for k in range(P, self.horizon)]
-        return past + [int(o) for o in self.future_offsets]
+        P, stride = self.prefix_length, self.state_stride
+        future = self.future_offsets or [j * stride for j in range(1, self.horizon - P + 1)]
+        return [(k - (P - 1)) * stride for k in range(P)] + [int(o) for o in future]
 
     def next_token(self, steps_since_plan: int) -> tuple[int, int]:
-        """The planned token the policy heads for ``steps_since_plan`` steps after a plan, and its distance."""
+        """The planned token the policy heads for ``steps_since_plan`` (< the plan's span) steps after a plan,
+        and its distance in env steps."""
         offsets = self.token_offsets
-        for k in range(self.prefix_length, self.horizon):
-            if offsets[k] > steps_since_plan:
-                return k, offsets[k] - steps_since_plan
-        return self.horizon - 1, max(offsets[-1] - steps_since_plan, 1)
+        k = next(k for k in range(self.prefix_length, self.horizon) if offsets[k] > steps_since_plan)
+        return k, offsets[k] - steps_since_plan
 
     @property
     def drop_n_last_frames(self) -> int:

@@ -63,6 +63,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims[list(config.goal_dims)] = True
         self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
         self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
+        # (token, distance) to head for at each step between two plans (Eq. 13), fixed by the config
+        self._action_targets = [config.next_token(s) for s in range(config.n_action_steps)]
         if config.use_ema:
             self.ema = nn.ModuleDict(
                 {"energy": copy.deepcopy(self.energy), "inverse_dynamics": copy.deepcopy(self.inverse_dynamics)}
@@ -260,7 +262,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
         """Eq. 13 from any step after the plan: head for the next planned token, j steps away."""
         cfg = self.config
-        token, gap = cfg.next_token(steps_since_plan)
+        token, gap = self._action_targets[steps_since_plan]
         fraction = torch.full((state.shape[0],), gap / cfg.state_stride, device=state.device)
         inverse_dynamics = self._acting_modules()[1]
         action = inverse_dynamics(state, plan_.trajectory[:, token].to(state.dtype), fraction)
