@@ -19,9 +19,17 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 
+# glibc malloc returns every freed block over its mmap threshold to the kernel, so each of a training step's
+# many fresh megabyte-sized tensors costs page faults; raised thresholds keep that memory for reuse
+# (benchmarks/reports/cpu-15m/speed.md). Other C libraries ignore these variables.
+MALLOC_REUSE = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_": str(256 << 20)}
+
+
 def subprocess_env(threads: int = 0) -> dict:
-    """The environment of every command the benchmark runs: headless GL, offline hub, no wandb."""
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    """The environment of every command the benchmark runs: headless GL, offline hub, no wandb, malloc that
+    reuses freed memory (the user's own settings win)."""
+    env = {**MALLOC_REUSE, **os.environ}
+    env.update(MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
     return env

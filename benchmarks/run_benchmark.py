@@ -4,6 +4,7 @@ lerobot-eval, figures.
     python -m benchmarks.run_benchmark --budget=smoke                  # minutes: checks the chain
     python -m benchmarks.run_benchmark --budget=cpu                    # 25-35 min of training per run, 2 CPU cores
     python -m benchmarks.run_benchmark --budget=cpu-1h --datasets=play # one hour of one core per run (run two at once)
+    python -m benchmarks.run_benchmark --budget=cpu-15m --methods=near  # a quarter of an hour of one core per run
     python -m benchmarks.run_benchmark --budget=paper --device=cuda    # OGBench's protocol, for a GPU
     python -m benchmarks.run_benchmark --budget=cpu-1h --methods=near --datasets=cube-double-play   # the suite
 
@@ -81,6 +82,15 @@ BUDGETS = {
         train_seconds=3600.0, threads=1,
         # the baselines train on OGBench's 1024 frames per step, 3/4 of them drawn from memory
         batch_multiplier={"gcbc": 4, "gciql": 4},
+    ),
+    # A quarter of an hour of one core (issue 20: learning per CPU-minute), otherwise as cpu-1h.
+    "cpu-15m": Budget(
+        train_episodes=1000, val_episodes=100, seeds=[0, 1], eval_episodes=50, curve_episodes=10,
+        steps={"near": 100_000, "gcbc": 1_000_000, "gciql": 1_000_000},
+        batch_size={"near": 64, "gcbc": 256, "gciql": 256}, checkpoints=3, diagnose_episodes=0,
+        train_seconds=900.0, threads=1, batch_multiplier={"gcbc": 4, "gciql": 4},
+        # the same gradient as autograd's, compiled (energy.py): the quarter hour is spent on steps, not overhead
+        extra_train_args=["--policy.energy_grad=compiled"],
     ),
     "paper": Budget(
         train_episodes=1000, val_episodes=100, seeds=list(range(8)), eval_episodes=50, curve_episodes=10,

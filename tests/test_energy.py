@@ -46,6 +46,58 @@ def test_second_order_gradient_runs_on_cpu_and_reaches_every_parameter():
         assert not missing, f"{head}: no gradient for {missing}"
 
 
+def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
+    """energy_and_grad's hand-written vjp: the same E and grad_s E as autograd, and the same parameter
+    gradients of a loss on the refined states (what training backpropagates), in float64."""
+    torch.manual_seed(2)
+    for head in ("ae", "scalar"):
+        energy = TrajectoryEnergy(
+            state_dim=5, horizon=6, dim=16, n_layers=2, n_heads=2, dim_feedforward=32, head=head
+        )
+        energy = energy.double()
+        with torch.no_grad():
+            for p in energy.parameters():  # off the initialisation: non-trivial norms, a live scalar head
+                p.add_(0.3 * torch.randn_like(p))
+        target = torch.randn(3, 6, 5, dtype=torch.float64)
+        free, types = boundary_mask(torch.tensor([2, 4, 5]), 6, 5, 1)
+        start = torch.where(free, torch.randn_like(target), target)
+        eta = torch.tensor(0.3, dtype=torch.float64)
+        results = []
+        for grad_mode in ("autograd", "analytic"):
+            steps = refine(
+                energy, start, target, free, types, eta, n_steps=2, create_graph=True, energy_grad=grad_mode
+            )
+            loss = sum((s.states - target).pow(2)[free].sum() for s in steps)
+            grads = torch.autograd.grad(loss, list(energy.parameters()))
+            results.append((torch.stack([s.energy for s in steps]), steps[-1].states, grads))
+        (e0, s0, g0), (e1, s1, g1) = results
+        torch.testing.assert_close(e1, e0, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(s1, s0, rtol=1e-10, atol=1e-10)
+        assert not torch.equal(s0, start)
+        for (name, _), a, b in zip(energy.named_parameters(), g0, g1, strict=True):
+            assert a.abs().sum() > 0, name
+            torch.testing.assert_close(b, a, rtol=1e-8, atol=1e-10, msg=f"{head}: {name}")
+        # planning (no graph kept) picks the same plan either way
+        plans = []
+        for grad_mode in ("autograd", "analytic"):
+            torch.manual_seed(3)
+            plans.append(
+                plan(
+                    energy,
+                    target[:, :1],
+                    target[:, -1],
+                    [3, 5],
+                    horizon=6,
+                    step_size=eta,
+                    n_steps=2,
+                    samples_per_candidate=2,
+                    energy_grad=grad_mode,
+                )
+            )
+        torch.testing.assert_close(plans[1].trajectory, plans[0].trajectory, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(plans[1].energies, plans[0].energies, rtol=1e-10, atol=1e-10)
+
+
 def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
     torch.manual_seed(1)
     energy = TrajectoryEnergy(state_dim=7, horizon=8, dim=16, n_layers=1, n_heads=2, dim_feedforward=32)

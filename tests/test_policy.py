@@ -204,6 +204,7 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
         (dict(horizon=2), "horizon >= prefix_length"),
         (dict(candidate_goal_indices=[0, 3]), "candidate_goal_indices"),
         (dict(energy_head="mlp"), "energy_head"),
+        (dict(energy_grad="jit"), "energy_grad must be one of"),
         (dict(refine_step_size=0.0), "refine_step_size and min_refine_step_size must be > 0"),
         (dict(min_refine_step_size=-1.0), "must be > 0"),
         (dict(ema_decay=1.0), r"ema_decay must be in \[0, 1\)"),

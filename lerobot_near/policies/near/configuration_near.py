@@ -33,6 +33,7 @@ from lerobot.optim import AdamWConfig, CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_near.core.errors import ConfigError
 from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
+from lerobot_near.policies.near.energy import ENERGY_GRADS
 
 ENERGY_HEADS = ("ae", "scalar")
 
@@ -74,6 +75,10 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Learn eta (EBT S1 does); it is kept >= min_refine_step_size and excluded from weight decay.
     learnable_step_size: bool = True
     min_refine_step_size: float = 1e-3
+    # How grad_s E is computed: "autograd" (torch's double backward in training), "analytic" (the network's
+    # vector-Jacobian product written out as ops, energy.py: the same gradient, first-order autograd only) or
+    # "compiled" (the analytic form through torch.compile, which cannot compile a double backward).
+    energy_grad: str = "autograd"
     # Smooth L1 transition point (Eq. 6), in normalized state units.
     smooth_l1_beta: float = 1.0
 
@@ -156,6 +161,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         bad = [i for i in self.planning_goal_indices if not P + 1 <= i <= L - 1]
         if bad:
             raise ConfigError(f"candidate_goal_indices {bad} are outside [{P + 1}, {L - 1}].")
+        if self.energy_grad not in ENERGY_GRADS:
+            raise ConfigError(f"energy_grad must be one of {ENERGY_GRADS}, got {self.energy_grad!r}.")
         if self.energy_head not in ENERGY_HEADS:
             raise ConfigError(f"energy_head must be one of {ENERGY_HEADS}, got {self.energy_head!r}.")
         if self.dim_model % self.n_heads:

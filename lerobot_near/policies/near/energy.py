@@ -3,10 +3,16 @@
 Attention is written out (matmul + softmax) so that the second-order autograd the training step needs
 (``create_graph=True`` inside each refinement step) works on every device: PyTorch's fused attention
 kernels have no double backward on the CPU.
+
+``TrajectoryEnergy.energy_and_grad`` writes grad_s E out by hand (the transformer's vector-Jacobian product
+as ordinary ops). Training then needs only first-order autograd through those ops, which is what
+``torch.compile`` (AOTAutograd) can fuse; autograd's double backward cannot be compiled. It is the same
+gradient (checked against autograd in the tests), so the objective of Eq. 4-6 is unchanged.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -35,6 +41,50 @@ class SelfAttention(nn.Module):
         attn = F.dropout(attn, self.dropout, self.training)
         return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d))
 
+    def forward_saving(self, x: Tensor) -> tuple[Tensor, tuple]:
+        """forward(x) (no dropout) and what ``vjp`` needs."""
+        b, n, d = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
+        scale = 1.0 / math.sqrt(q.shape[-1])
+        attn = torch.softmax(q @ k.transpose(-2, -1) * scale, dim=-1)
+        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d)), (q, k, v, attn, scale)
+
+    def vjp(self, grad_out: Tensor, saved: tuple) -> Tensor:
+        """d(out)/d(x)^T grad_out, as differentiable ops."""
+        q, k, v, attn, scale = saved
+        b, h, n, dh = q.shape
+        grad_o = (grad_out @ self.proj.weight).view(b, n, h, dh).transpose(1, 2)
+        grad_attn = grad_o @ v.transpose(-2, -1)
+        grad_v = attn.transpose(-2, -1) @ grad_o
+        grad_scores = attn * (grad_attn - (grad_attn * attn).sum(dim=-1, keepdim=True)) * scale
+        grad_q = grad_scores @ k
+        grad_k = grad_scores.transpose(-2, -1) @ q
+        grad_qkv = torch.stack([grad_q, grad_k, grad_v]).permute(1, 3, 0, 2, 4).reshape(b, n, 3 * h * dh)
+        return grad_qkv @ self.qkv.weight
+
+
+def _layer_norm_saving(norm: nn.LayerNorm, x: Tensor) -> tuple[Tensor, tuple]:
+    """norm(x), and the normalised input and 1/sigma that its vjp needs."""
+    mean = x.mean(dim=-1, keepdim=True)
+    centred = x - mean
+    rstd = torch.rsqrt(centred.pow(2).mean(dim=-1, keepdim=True) + norm.eps)
+    xhat = centred * rstd
+    y = xhat * norm.weight
+    return (y if norm.bias is None else y + norm.bias), (xhat, rstd)
+
+
+def _layer_norm_vjp(norm: nn.LayerNorm, grad_out: Tensor, saved: tuple) -> Tensor:
+    xhat, rstd = saved
+    g = grad_out * norm.weight
+    return rstd * (g - g.mean(dim=-1, keepdim=True) - xhat * (g * xhat).mean(dim=-1, keepdim=True))
+
+
+def _gelu_and_slope(u: Tensor) -> tuple[Tensor, Tensor]:
+    """Exact (erf) GELU, as nn.GELU(), and its derivative Phi(u) + u phi(u)."""
+    cdf = 0.5 * (1.0 + torch.erf(u * (1.0 / math.sqrt(2.0))))
+    pdf = torch.exp(-0.5 * u * u) * (1.0 / math.sqrt(2.0 * math.pi))
+    return u * cdf, cdf + u * pdf
+
 
 class Block(nn.Module):
     """Pre-LN transformer block with a GELU MLP (smooth, so the energy has useful second derivatives)."""
@@ -51,6 +101,20 @@ class Block(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         x = x + self.attn(self.norm1(x))
         return x + self.mlp(self.norm2(x))
+
+    def forward_saving(self, x: Tensor) -> tuple[Tensor, tuple]:
+        a, norm1 = _layer_norm_saving(self.norm1, x)
+        y, attn = self.attn.forward_saving(a)
+        x = x + y
+        c, norm2 = _layer_norm_saving(self.norm2, x)
+        hidden, slope = _gelu_and_slope(self.mlp[0](c))
+        return x + self.mlp[3](hidden), (norm1, attn, norm2, slope)
+
+    def vjp(self, grad_out: Tensor, saved: tuple) -> Tensor:
+        norm1, attn, norm2, slope = saved
+        grad_c = ((grad_out @ self.mlp[3].weight) * slope) @ self.mlp[0].weight
+        grad_x = grad_out + _layer_norm_vjp(self.norm2, grad_c, norm2)
+        return grad_x + _layer_norm_vjp(self.norm1, self.attn.vjp(grad_x, attn), norm1)
 
 
 class TrajectoryEnergy(nn.Module):
@@ -97,6 +161,35 @@ class TrajectoryEnergy(nn.Module):
             return 0.5 * (states - out).pow(2).sum(dim=(1, 2))
         return out.sum(dim=(1, 2))
 
+    @property
+    def has_analytic_grad(self) -> bool:
+        """``energy_and_grad`` computes the gradient of the network as defined; dropout in training is the
+        one thing it leaves out."""
+        return not (self.training and any(b.attn.dropout > 0 for b in self.blocks))
+
+    def energy_and_grad(self, states: Tensor, free: Tensor, token_types: Tensor) -> tuple[Tensor, Tensor]:
+        """(E(s), grad_s E(s)) with the gradient written out as ops (the network's vjp), so a loss on the
+        refined states trains theta with first-order autograd and the whole step can be compiled."""
+        h = self.input_proj(torch.cat([states, free.to(states.dtype)], dim=-1))
+        h = h + self.position + self.token_type(token_types)
+        saved = []
+        for block in self.blocks:
+            h, s = block.forward_saving(h)
+            saved.append(s)
+        hn, norm = _layer_norm_saving(self.norm, h)
+        if self.head_type == "ae":
+            residual = states - self.head(hn)
+            energy = 0.5 * residual.pow(2).sum(dim=(1, 2))
+            grad_hn = -residual @ self.head.weight
+        else:
+            energy = self.head(hn).sum(dim=(1, 2))
+            grad_hn = self.head.weight.expand_as(hn)
+        grad_h = _layer_norm_vjp(self.norm, grad_hn, norm)
+        for block, s in zip(reversed(self.blocks), reversed(saved), strict=True):
+            grad_h = block.vjp(grad_h, s)
+        grad = grad_h @ self.input_proj.weight[:, : states.shape[-1]]
+        return energy, (grad + residual if self.head_type == "ae" else grad)
+
 
 def boundary_mask(
     goal_index: Tensor, horizon: int, state_dim: int, prefix_length: int, goal_dims: Tensor | None = None
@@ -119,6 +212,15 @@ def boundary_mask(
     return free, token_types
 
 
+ENERGY_GRADS = ("autograd", "analytic", "compiled")
+
+
+@functools.cache
+def _compiled_energy_and_grad():
+    """One compiled ``energy_and_grad`` per process (inductor specialises it per module and shape)."""
+    return torch.compile(TrajectoryEnergy.energy_and_grad, dynamic=False)
+
+
 @dataclass
 class RefinementStep:
     """One step of Eq. 4/11: the states after the step and the energy/gradient at its input."""
@@ -137,19 +239,35 @@ def refine(
     step_size: Tensor,
     n_steps: int,
     create_graph: bool,
+    energy_grad: str = "autograd",
 ) -> list[RefinementStep]:
     """Gradient descent on E under boundary constraints (Eq. 4-5 in training, Eq. 11 at inference).
 
     Each step starts from ``stopgrad(s^k)`` (Eq. 4), so no gradient flows through the chain; with
     ``create_graph`` the loss on ``s^{k+1}`` still trains theta and eta through grad_s E (second order).
     Fixed elements are re-imposed from ``fixed_values`` after every step (Eq. 5), bit-exactly.
+    ``energy_grad`` (one of ENERGY_GRADS): "autograd" takes grad_s E from autograd (double backward when
+    training); "analytic" from ``energy.energy_and_grad`` (first-order autograd only); "compiled" runs that
+    through ``torch.compile``. With dropout on in training, autograd is used whatever the choice.
     """
+    if energy_grad not in ENERGY_GRADS:
+        raise ValueError(f"energy_grad must be one of {ENERGY_GRADS}, got {energy_grad!r}")
     steps = []
-    with torch.enable_grad():
+    analytic = energy_grad != "autograd" and energy.has_analytic_grad
+    energy_and_grad = (
+        _compiled_energy_and_grad()
+        if analytic and energy_grad == "compiled"
+        else TrajectoryEnergy.energy_and_grad
+    )
+    with torch.set_grad_enabled(create_graph) if analytic else torch.enable_grad():
         for _ in range(n_steps):
-            x = states.detach().requires_grad_(True)
-            e = energy(x, free, token_types)
-            (grad,) = torch.autograd.grad(e.sum(), x, create_graph=create_graph)
+            x = states.detach()
+            if analytic:
+                e, grad = energy_and_grad(energy, x, free, token_types)
+            else:
+                x.requires_grad_(True)
+                e = energy(x, free, token_types)
+                (grad,) = torch.autograd.grad(e.sum(), x, create_graph=create_graph)
             states = torch.where(free, x - step_size * grad, fixed_values)
             steps.append(RefinementStep(states, e, grad.detach().flatten(1).norm(dim=1)))
     return steps

@@ -83,7 +83,7 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
         window = memory.gather(frames_with(cfg.token_offsets[-1]), torch.tensor(cfg.token_offsets, device=device))
         planned = plan(
             energy, window[:, :p], window[:, -1], [cfg.horizon - 1], cfg.horizon, policy.step_size.detach(),
-            cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask,
+            cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask, energy_grad=cfg.energy_grad,
         ).trajectory  # fmt: skip
     next_pred, next_true = planned[:, p], window[:, p]
     r2 = _r2(next_pred, next_true)

@@ -176,7 +176,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         # Eq. 4-6: T refinement steps, Smooth L1 on the free elements after every step, summed over steps.
         steps = refine(
             self.energy, start, target, free, token_types, self.step_size,
-            cfg.num_train_refine_steps, create_graph=self.training,
+            cfg.num_train_refine_steps, create_graph=self.training, energy_grad=cfg.energy_grad,
         )  # fmt: skip
         weight = free.to(state.dtype)
         n_free = weight.sum(dim=(1, 2))
@@ -257,6 +257,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                 cfg.num_inference_refine_steps,
                 cfg.samples_per_candidate,
                 None if self.goal_dim_mask is None else self.goal_dim_mask.clone(),
+                cfg.energy_grad,
             )
 
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:

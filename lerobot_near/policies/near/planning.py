@@ -34,6 +34,7 @@ def plan(
     n_steps: int,
     samples_per_candidate: int = 1,
     goal_dims: Tensor | None = None,
+    energy_grad: str = "autograd",
 ) -> Plan:
     """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row."""
     b, p, d = prefix.shape
@@ -46,7 +47,7 @@ def plan(
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
     free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims)
     start = torch.where(free, torch.randn_like(fixed), fixed)  # Eq. 9: masked states are pure noise
-    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False)[-1].states
+    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, False, energy_grad)[-1].states
     with torch.no_grad():
         final_energy = energy(final, free, token_types).view(b, c * n)
     best = final_energy.argmin(dim=1)  # Eq. 12
