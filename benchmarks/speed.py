@@ -2,6 +2,7 @@
 
     python -m benchmarks.speed                       # default config, batch 256
     python -m benchmarks.speed --batch_size=64 --policy.horizon=12 ...
+    python -m benchmarks.speed --threads=1 --batch_size=64 --steps=30 --interleave=autograd,analytic,compiled
 
 Synthetic states stand in for the dataset (speed does not depend on their values); the data-loading share of
 a real run is measured from lerobot-train's own `data_s` / `updt_s` log (see benchmarks/README.md).
@@ -126,6 +127,26 @@ def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, 
     return out
 
 
+def interleaved_training(policy: NEaRPolicy, modes: list[str], batch_size: int, rounds: int, device: str, use_amp: bool) -> dict:
+    """s/step of each ``energy_grad`` mode, timed in alternating blocks of 5 steps in one process, so that a
+    neighbour's changing load weighs on every mode alike (after 3 warm-up steps each, which compile)."""
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
+    policy.train()
+    for m in modes:
+        policy.config.energy_grad = m
+        for _ in range(3):
+            training_step(policy, opt, batch_size, device, use_amp)
+    times = {m: [] for m in modes}
+    for _ in range(rounds):
+        for m in modes:
+            policy.config.energy_grad = m
+            for _ in range(5):
+                t = time.perf_counter()
+                training_step(policy, opt, batch_size, device, use_amp)
+                times[m].append(time.perf_counter() - t)
+    return {"interleaved_s_per_step": {m: float(np.median(v)) for m, v in times.items()}, "interleaved_rounds": rounds}
+
+
 def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: str, use_amp: bool, top: int = 15) -> dict:
     """Where a training step's time goes: torch.profiler's self time per op over ``steps`` steps (after one
     warm-up step), and, for every matmul shape the step runs, its achieved GFLOP/s inside the step against the
@@ -199,6 +220,8 @@ def main():
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--use_amp", action="store_true", help="bf16 autocast (pays off only with native bf16: avx512_bf16/amx)")
     p.add_argument("--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak")
+    p.add_argument("--interleave", default="", help="comma-separated energy_grad modes (autograd,analytic,compiled) "
+                   "to time against each other in alternating blocks of one process, instead of the plain timing")
     p.add_argument("--profile", action="store_true", help="also profile the training step: time per op, and each "
                    "matmul shape's GFLOP/s in the step against the same matmul alone")
     args, rest = p.parse_known_args()
@@ -211,6 +234,11 @@ def main():
     torch.manual_seed(0)
     policy = build_policy(overrides, args.device)
     result = {"device": args.device, "torch_threads": torch.get_num_threads(), "use_amp": args.use_amp, "overrides": overrides}
+    if args.interleave:
+        rounds = max(args.steps // 5, 1)
+        result.update(interleaved_training(policy, args.interleave.split(","), args.batch_size, rounds, args.device, args.use_amp))
+        print(json.dumps(result, indent=1))
+        return
     result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))
     result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
     if args.flops:
