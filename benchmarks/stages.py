@@ -29,8 +29,10 @@ from lerobot_near.hardware import machine_info
 # The two calibration probes' step counts: long enough that the difference of their wall-clocks (about 2 minutes of
 # NEaR at 0.27 s/step) is not dominated by noise.
 PROBE_STEPS = (50, 450)
-# A wall-clock run whose measured rate projects a training time further than this from the budget is corrected.
+# A wall-clock run whose measured rate projects a training time further than this from the budget is corrected
+# (at its first check; at later checkpoints only beyond the second, wider margin).
 STEP_RATE_TOLERANCE = 0.01
+STEP_RATE_RECHECK_TOLERANCE = 0.02
 STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
@@ -115,35 +117,42 @@ class Run:
         return [str(BIN / "lerobot-train"), f"--config_path={train_config}", "--resume=true", f"--steps={steps}"]
 
     def _step_rate_check(self, attempts: list[dict], log_freq: int):
-        """The watch of a wall-clock budget's training attempt: at its first checkpoint, the steady s/step from
-        LeRobot's own log lines (from the first line's timestamp on, so start-up and warm-up stay out) projects the run's total
-        training time. Within ``STEP_RATE_TOLERANCE`` of the budget it lets the run go on; otherwise it returns
-        the step count that fills the budget at that rate, and the stage resumes from the checkpoint with it
-        (LeRobot rebuilds the learning-rate schedule for the new ``--steps``, so it still ends at the last step).
-        The calibration's probes ran beside whatever the other core was doing then; this measures the run itself.
+        """The watch of a wall-clock budget's training attempt: at each of its checkpoints but the last, the steady
+        s/step from LeRobot's own log lines (this attempt's, from its first line's timestamp on, so start-up and
+        warm-up stay out) projects the run's total training time. Within tolerance of the budget
+        (``STEP_RATE_TOLERANCE`` at the run's first check, ``STEP_RATE_RECHECK_TOLERANCE`` later, so noise does
+        not restart it) it lets the run go on; otherwise it returns the step count that fills the budget at that
+        rate, and the stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate schedule for
+        the new ``--steps``, so it still ends at the last step). The calibration's probes ran beside whatever the
+        other core was doing then, and a neighbour's load can change within the run: this measures the run itself.
         """
         attempt, budget = attempts[-1], self.budget.train_seconds
         spent = sum(a["end"] - a["start"] for a in attempts[:-1])
         train_dir, log, start_step = self.run_dir / "train", Path(attempt["log"]), attempt["resumed_from"]
-        done = False
+        seen: set[int] = set()
 
         def check() -> int | None:
-            nonlocal done
             last = train_dir / "checkpoints" / "last"
             saved = [s for s in checkpoints(train_dir) if s > start_step]
-            if done or not saved or not (last / "training_state").exists() or int(last.resolve().name) != max(saved):
+            if not saved or not (last / "training_state").exists() or int(last.resolve().name) != max(saved):
                 return None
-            done, checkpoint = True, max(saved)
+            checkpoint = max(saved)
+            if checkpoint in seen or checkpoint >= attempt["steps"]:
+                return None
+            seen.add(checkpoint)
+            first_check = not any(a.get("step_rate_checks") for a in attempts)
+            records = attempt.setdefault("step_rate_checks", [])
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
             if len(points) < 2 or points[-1]["time"] <= points[0]["time"]:
-                attempt["step_rate_check"] = {"at_step": checkpoint, "skipped": "too few log lines before it"}
+                records.append({"at_step": checkpoint, "skipped": "too few log lines before it"})
                 return None
             rate = (points[-1]["time"] - points[0]["time"]) / (points[-1]["step"] - points[0]["step"])
             startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * rate, 0.0)
             projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
             record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}
-            attempt["step_rate_check"] = record
-            if abs(projected / budget - 1) <= STEP_RATE_TOLERANCE:
+            records.append(record)
+            tolerance = STEP_RATE_TOLERANCE if first_check else STEP_RATE_RECHECK_TOLERANCE
+            if abs(projected / budget - 1) <= tolerance:
                 return None
             left = budget - spent - (time.time() - attempt["start"]) - startup
             record["corrected_steps"] = checkpoint + max(int(left / rate), 1)
@@ -220,8 +229,7 @@ class Run:
         while True:
             attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "steps": steps, "end": None})
             write_text_atomic(attempts_path, json.dumps(attempts))
-            checked = any("step_rate_check" in a for a in attempts)
-            watch = None if checked or not self.budget.train_seconds else self._step_rate_check(attempts, log_freq)
+            watch = self._step_rate_check(attempts, log_freq) if self.budget.train_seconds else None
             corrected = run(cmd, log, self.env, watch)
             attempts[-1]["end"] = time.time()
             write_text_atomic(attempts_path, json.dumps(attempts))

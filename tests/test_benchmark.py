@@ -295,7 +295,8 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 @pytest.mark.slow
 def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_path, tiny_dataset):
     """Calibrated to twice the steps its budget holds, the stage measures the run's rate at its first checkpoint,
-    resumes from it with the count that fills the budget, and the learning rate still ends at the last step."""
+    resumes from it with the count that fills the budget (and again at a later checkpoint if the rate drifts), and
+    the learning rate still ends at the last step."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
@@ -310,11 +311,16 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     probe = run.calibrate()
     too_many = 2 * int(budget.train_seconds / probe["s_per_step"])  # (the smoke budget caps probe["steps"] at 20)
     record = run.train(too_many)
-    first, second = record["attempts"]
-    check = first["step_rate_check"]
+    attempts = record["attempts"]
+    check = attempts[0]["step_rate_checks"][-1]
     assert check["projected_s"] > 1.5 * budget.train_seconds  # left alone, the run would have taken ~2x its budget
-    assert record["steps"] == second["steps"] == check["corrected_steps"] < too_many
-    assert second["resumed_from"] == check["at_step"] and record["resumed"] == 1
+    assert attempts[1]["steps"] == check["corrected_steps"] < too_many
+    assert attempts[1]["resumed_from"] == check["at_step"] and record["resumed"] == len(attempts) - 1 >= 1
+    # every later correction resumed from the checkpoint it was made at, and the last count is the run's
+    for before, after in zip(attempts[1:], attempts[2:], strict=False):
+        assert after["resumed_from"] == before["step_rate_checks"][-1]["at_step"]
+        assert after["steps"] == before["step_rate_checks"][-1]["corrected_steps"]
+    assert record["steps"] == attempts[-1]["steps"]
     assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["attempts"]
     assert max(common.checkpoints(run.run_dir / "train")) == record["steps"]
     assert record["log"][-1]["step"] <= record["steps"] and all(  # one log line per step count, no repeats

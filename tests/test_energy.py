@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from lerobot_near.policies.near.energy import (
@@ -96,6 +97,26 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
             )
         torch.testing.assert_close(plans[1].trajectory, plans[0].trajectory, rtol=1e-10, atol=1e-10)
         torch.testing.assert_close(plans[1].energies, plans[0].energies, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.slow
+def test_compiled_energy_gradient_trains_like_autograd():
+    """energy_grad="compiled" (inductor, float32): the refined states and every parameter's gradient as autograd's
+    double backward gives them in training (compiling costs about a minute; planning runs the same function)."""
+    torch.manual_seed(4)
+    energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32)
+    target = torch.randn(3, 6, 5)
+    free, types = boundary_mask(torch.tensor([2, 4, 5]), 6, 5, 1)
+    start = torch.where(free, torch.randn_like(target), target)
+    results = []
+    for grad_mode in ("autograd", "compiled"):
+        steps = refine(energy, start, target, free, types, torch.tensor(0.5), 2, create_graph=True, energy_grad=grad_mode)
+        loss = sum((s.states - target).pow(2)[free].sum() for s in steps)
+        results.append((steps[-1].states, torch.autograd.grad(loss, list(energy.parameters()))))
+    (s0, g0), (s1, g1) = results
+    torch.testing.assert_close(s1, s0, rtol=1e-4, atol=1e-5)
+    for (name, _), a, b in zip(energy.named_parameters(), g0, g1, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-5, msg=name)
 
 
 def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
