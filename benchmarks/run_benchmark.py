@@ -83,21 +83,16 @@ BUDGETS = {
         # the baselines train on OGBench's 1024 frames per step, 3/4 of them drawn from memory
         batch_multiplier={"gcbc": 4, "gciql": 4},
     ),
-    # A quarter of an hour of one core (issue 20: learning per CPU-minute), otherwise as cpu-1h.
-    "cpu-15m": Budget(
-        train_episodes=1000, val_episodes=100, seeds=[0, 1], eval_episodes=50, curve_episodes=10,
-        steps={"near": 100_000, "gcbc": 1_000_000, "gciql": 1_000_000},
-        batch_size={"near": 64, "gcbc": 256, "gciql": 256}, checkpoints=3, diagnose_episodes=0,
-        train_seconds=900.0, threads=1, batch_multiplier={"gcbc": 4, "gciql": 4},
-        # the same gradient as autograd's, compiled (energy.py): the quarter hour is spent on steps, not overhead
-        extra_train_args=["--policy.energy_grad=compiled"],
-    ),
     "paper": Budget(
         train_episodes=1000, val_episodes=100, seeds=list(range(8)), eval_episodes=50, curve_episodes=10,
         steps={"near": 100_000, "gcbc": 1_000_000, "gciql": 1_000_000},
         batch_size={"near": 256, "gcbc": 1024, "gciql": 1024}, checkpoints=10, diagnose_episodes=10,
     ),
 }
+# A quarter of an hour of one core (issue 20: learning per CPU-minute), otherwise as cpu-1h; the same gradient as
+# autograd's, compiled (energy.py), so the quarter hour is spent on steps rather than overhead.
+BUDGETS["cpu-15m"] = replace(BUDGETS["cpu-1h"], train_seconds=900.0, seeds=[0, 1], checkpoints=3,
+                             extra_train_args=["--policy.energy_grad=compiled"])  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -106,20 +106,24 @@ def training_step(policy: NEaRPolicy, opt, batch_size: int, device: str, use_amp
     opt.step()
 
 
-def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False) -> dict:
-    opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
-    policy.train()
+def step_times(policy: NEaRPolicy, opt, n: int, batch_size: int, device: str, use_amp: bool) -> list[float]:
+    """Wall-clock seconds of each of ``n`` training steps (synchronised on a GPU)."""
     times = []
-    for i in range(warmup + steps):
+    for _ in range(n):
         if device == "cuda":
             torch.cuda.synchronize()
         t = time.perf_counter()
         training_step(policy, opt, batch_size, device, use_amp)
         if device == "cuda":
             torch.cuda.synchronize()
-        if i >= warmup:
-            times.append(time.perf_counter() - t)
-    s = float(np.median(times))
+        times.append(time.perf_counter() - t)
+    return times
+
+
+def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False) -> dict:
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
+    policy.train()
+    s = float(np.median(step_times(policy, opt, warmup + steps, batch_size, device, use_amp)[warmup:]))
     out = {"train_s_per_step": s, "train_samples_per_s": batch_size / s, "batch_size": batch_size}
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if device == "cuda":
@@ -132,18 +136,12 @@ def interleaved_training(policy: NEaRPolicy, modes: list[str], batch_size: int, 
     neighbour's changing load weighs on every mode alike (after 3 warm-up steps each, which compile)."""
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
     policy.train()
-    for m in modes:
-        policy.config.energy_grad = m
-        for _ in range(3):
-            training_step(policy, opt, batch_size, device, use_amp)
     times = {m: [] for m in modes}
-    for _ in range(rounds):
+    for block in range(rounds + 1):
         for m in modes:
             policy.config.energy_grad = m
-            for _ in range(5):
-                t = time.perf_counter()
-                training_step(policy, opt, batch_size, device, use_amp)
-                times[m].append(time.perf_counter() - t)
+            measured = step_times(policy, opt, 5 if block else 3, batch_size, device, use_amp)
+            times[m] += measured if block else []
     return {"interleaved_s_per_step": {m: float(np.median(v)) for m, v in times.items()}, "interleaved_rounds": rounds}
 
 

@@ -129,17 +129,18 @@ class Run:
         attempt, budget = attempts[-1], self.budget.train_seconds
         spent = sum(a["end"] - a["start"] for a in attempts[:-1])
         train_dir, log, start_step = self.run_dir / "train", Path(attempt["log"]), attempt["resumed_from"]
-        seen: set[int] = set()
+        last_checked = start_step
 
         def check() -> int | None:
+            nonlocal last_checked
             last = train_dir / "checkpoints" / "last"
             saved = [s for s in checkpoints(train_dir) if s > start_step]
             if not saved or not (last / "training_state").exists() or int(last.resolve().name) != max(saved):
                 return None
             checkpoint = max(saved)
-            if checkpoint in seen or checkpoint >= attempt["steps"]:
+            if checkpoint <= last_checked or checkpoint >= attempt["steps"]:
                 return None
-            seen.add(checkpoint)
+            last_checked = checkpoint
             first_check = not any(a.get("step_rate_checks") for a in attempts)
             records = attempt.setdefault("step_rate_checks", [])
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]

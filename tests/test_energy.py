@@ -52,9 +52,7 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
     gradients of a loss on the refined states (what training backpropagates), in float64."""
     torch.manual_seed(2)
     for head in ("ae", "scalar"):
-        energy = TrajectoryEnergy(
-            state_dim=5, horizon=6, dim=16, n_layers=2, n_heads=2, dim_feedforward=32, head=head
-        )
+        energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=2, n_heads=2, dim_feedforward=32, head=head)
         energy = energy.double()
         with torch.no_grad():
             for p in energy.parameters():  # off the initialisation: non-trivial norms, a live scalar head
@@ -65,9 +63,7 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
         eta = torch.tensor(0.3, dtype=torch.float64)
         results = []
         for grad_mode in ("autograd", "analytic"):
-            steps = refine(
-                energy, start, target, free, types, eta, n_steps=2, create_graph=True, energy_grad=grad_mode
-            )
+            steps = refine(energy, start, target, free, types, eta, n_steps=2, create_graph=True, energy_grad=grad_mode)
             loss = sum((s.states - target).pow(2)[free].sum() for s in steps)
             grads = torch.autograd.grad(loss, list(energy.parameters()))
             results.append((torch.stack([s.energy for s in steps]), steps[-1].states, grads))
@@ -82,19 +78,8 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
         plans = []
         for grad_mode in ("autograd", "analytic"):
             torch.manual_seed(3)
-            plans.append(
-                plan(
-                    energy,
-                    target[:, :1],
-                    target[:, -1],
-                    [3, 5],
-                    horizon=6,
-                    step_size=eta,
-                    n_steps=2,
-                    samples_per_candidate=2,
-                    energy_grad=grad_mode,
-                )
-            )
+            plans.append(plan(energy, target[:, :1], target[:, -1], [3, 5], horizon=6, step_size=eta, n_steps=2,
+                              samples_per_candidate=2, energy_grad=grad_mode))
         torch.testing.assert_close(plans[1].trajectory, plans[0].trajectory, rtol=1e-10, atol=1e-10)
         torch.testing.assert_close(plans[1].energies, plans[0].energies, rtol=1e-10, atol=1e-10)
 

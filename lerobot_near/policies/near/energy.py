@@ -35,19 +35,15 @@ class SelfAttention(nn.Module):
         self.dropout = dropout
 
     def forward(self, x: Tensor) -> Tensor:
+        return self.forward_saving(x)[0]
+
+    def forward_saving(self, x: Tensor) -> tuple[Tensor, tuple]:
+        """forward(x), and what ``vjp`` needs (which assumes no dropout: see has_analytic_grad)."""
         b, n, d = x.shape
         q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
         attn = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(q.shape[-1]), dim=-1)
         attn = F.dropout(attn, self.dropout, self.training)
-        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d))
-
-    def forward_saving(self, x: Tensor) -> tuple[Tensor, tuple]:
-        """forward(x) (no dropout) and what ``vjp`` needs."""
-        b, n, d = x.shape
-        q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
-        scale = 1.0 / math.sqrt(q.shape[-1])
-        attn = torch.softmax(q @ k.transpose(-2, -1) * scale, dim=-1)
-        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d)), (q, k, v, attn, scale)
+        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d)), (q, k, v, attn, 1.0 / math.sqrt(q.shape[-1]))
 
     def vjp(self, grad_out: Tensor, saved: tuple) -> Tensor:
         """d(out)/d(x)^T grad_out, as differentiable ops."""
@@ -152,14 +148,18 @@ class TrajectoryEnergy(nn.Module):
 
     def forward(self, states: Tensor, free: Tensor, token_types: Tensor) -> Tensor:
         """states (B, L, D), free (B, L, D) bool, token_types (B, L) long -> energies (B,)."""
-        h = self.input_proj(torch.cat([states, free.to(states.dtype)], dim=-1))
-        h = h + self.position + self.token_type(token_types)
+        h = self._embed(states, free, token_types)
         for block in self.blocks:
             h = block(h)
         out = self.head(self.norm(h))
         if self.head_type == "ae":
             return 0.5 * (states - out).pow(2).sum(dim=(1, 2))
         return out.sum(dim=(1, 2))
+
+    def _embed(self, states: Tensor, free: Tensor, token_types: Tensor) -> Tensor:
+        """Each token's input: its state and which of its elements are fixed, its type and its position."""
+        h = self.input_proj(torch.cat([states, free.to(states.dtype)], dim=-1))
+        return h + self.position + self.token_type(token_types)
 
     @property
     def has_analytic_grad(self) -> bool:
@@ -170,8 +170,7 @@ class TrajectoryEnergy(nn.Module):
     def energy_and_grad(self, states: Tensor, free: Tensor, token_types: Tensor) -> tuple[Tensor, Tensor]:
         """(E(s), grad_s E(s)) with the gradient written out as ops (the network's vjp), so a loss on the
         refined states trains theta with first-order autograd and the whole step can be compiled."""
-        h = self.input_proj(torch.cat([states, free.to(states.dtype)], dim=-1))
-        h = h + self.position + self.token_type(token_types)
+        h = self._embed(states, free, token_types)
         saved = []
         for block in self.blocks:
             h, s = block.forward_saving(h)
@@ -254,11 +253,7 @@ def refine(
         raise ValueError(f"energy_grad must be one of {ENERGY_GRADS}, got {energy_grad!r}")
     steps = []
     analytic = energy_grad != "autograd" and energy.has_analytic_grad
-    energy_and_grad = (
-        _compiled_energy_and_grad()
-        if analytic and energy_grad == "compiled"
-        else TrajectoryEnergy.energy_and_grad
-    )
+    energy_and_grad = _compiled_energy_and_grad() if energy_grad == "compiled" else TrajectoryEnergy.energy_and_grad
     with torch.set_grad_enabled(create_graph) if analytic else torch.enable_grad():
         for _ in range(n_steps):
             x = states.detach()

@@ -47,7 +47,8 @@ def plan(
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
     free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims)
     start = torch.where(free, torch.randn_like(fixed), fixed)  # Eq. 9: masked states are pure noise
-    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, False, energy_grad)[-1].states
+    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False,
+                   energy_grad=energy_grad)[-1].states
     with torch.no_grad():
         final_energy = energy(final, free, token_types).view(b, c * n)
     best = final_energy.argmin(dim=1)  # Eq. 12
