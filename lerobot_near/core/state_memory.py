@@ -84,6 +84,15 @@ class StateMemory:
             offsets = offsets.expand(index.numel(), -1)
         return self.states[self.clamp_in_episode(index, offsets)]
 
+    def respread(self, index: torch.Tensor, span_from: int, span_to: int) -> torch.Tensor:
+        """Map frames drawn uniformly among those with ``span_from`` frames after them in their episode to
+        frames spread evenly over those with ``span_to`` after them (the episode's first frame if none has)."""
+        index = index.long()
+        start, end = self.episode_start[index], self.episode_end[index]
+        n_from = (end - start - span_from).clamp(min=1)
+        n_to = (end - start - span_to).clamp(min=1)
+        return start + torch.minimum((index - start) * n_to // n_from, n_to - 1)
+
     def steps_to_episode_end(self, index: torch.Tensor) -> torch.Tensor:
         """Number of frames after each ``index`` in its episode."""
         return self.episode_end[index.long()] - 1 - index.long()

@@ -21,6 +21,12 @@ Departures from the paper's description (measured effects: README "Departures", 
 * ``future_offsets`` (the suite's long-horizon configs): tokens whose spacing widens with the distance from
   the current state, so one window spans a 500-750-step task; the inverse model still only ever bridges the
   first gaps, which stay ``state_stride`` long.
+* ``coarse_stride`` (coarse-to-fine planning, off by default): the same network also plans over a coarse
+  window (a token every ``coarse_stride`` env steps, its own token types); when the coarse plan reaches the
+  goal beyond the fine window, the coarse token ``waypoint_index`` (a whole state) becomes the fine plan's
+  goal. Training draws ``coarse_batch_fraction`` of each batch as coarse windows and fixes every dim of the
+  goal on ``waypoint_goal_prob`` of the fine ones. Still NEaR at both levels: one scalar energy, refinement
+  under boundary constraints, the minimum-energy choice among goal indices, inverse dynamics on the fine plan.
 * The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
@@ -53,6 +59,19 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # window of 16 tokens reach goals 400+ steps away while its first tokens stay one inverse-dynamics gap
     # apart: the long-horizon suite's configs use them (a departure, see the module docstring).
     future_offsets: list[int] | None = None
+
+    # --- Coarse-to-fine planning (a departure; issue 19's long-horizon tasks) ------------------------------
+    # Env steps between the tokens of a second, coarse planning level of the same network: 16 tokens every 40
+    # steps reach 600, a whole 500-750-step task. None: one level, as in the paper.
+    coarse_stride: int | None = None
+    # Share of every training batch drawn as coarse windows (the rest are fine ones).
+    coarse_batch_fraction: float = 0.5
+    # The coarse token whose state becomes the fine plan's goal (every dim fixed) when the coarse plan puts the
+    # goal beyond the fine window; its offset must be a fine token's (2 x 40 = 80 steps = fine token 10).
+    waypoint_index: int = 2
+    # Share of the fine training windows whose goal token fixes every dim, as a waypoint does (the others fix
+    # goal_dims, as the env's goals do).
+    waypoint_goal_prob: float = 0.25
 
     # --- Training mask and corruption (Eq. 3) ---------------------------------------------------------
     # Goal token range used in training, inclusive; None means every token after the first free one
@@ -199,6 +218,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 f"model's state_stride={self.state_stride}: replan sooner (lower n_action_steps) or keep the "
                 "first gaps <= state_stride."
             )
+        if self.coarse_stride is not None:
+            self._check_coarse_level()
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
                 f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
@@ -208,6 +229,35 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}.")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}.")
+
+    def _check_coarse_level(self) -> None:
+        if self.prefix_length != 1:
+            raise ConfigError(
+                f"coarse_stride needs prefix_length=1 (the coarse window starts at the current state), got "
+                f"prefix_length={self.prefix_length}."
+            )
+        if self.coarse_stride <= self.state_stride:
+            raise ConfigError(
+                f"coarse_stride={self.coarse_stride} must be longer than state_stride={self.state_stride}: the coarse "
+                "level exists to reach beyond the fine window."
+            )
+        if not 0.0 < self.coarse_batch_fraction < 1.0:
+            raise ConfigError(
+                f"coarse_batch_fraction must be in (0, 1) (both levels are trained), got {self.coarse_batch_fraction}."
+            )
+        if not 0.0 <= self.waypoint_goal_prob <= 1.0:
+            raise ConfigError(f"waypoint_goal_prob must be in [0, 1], got {self.waypoint_goal_prob}.")
+        if not 1 <= self.waypoint_index <= self.horizon - 1:
+            raise ConfigError(f"waypoint_index={self.waypoint_index} must be a coarse token in [1, {self.horizon - 1}].")
+        reach = self.coarse_token_offsets[self.waypoint_index]
+        fine = self.token_offsets
+        if reach not in fine[self.prefix_length + 1 :]:
+            raise ConfigError(
+                f"The waypoint (coarse token {self.waypoint_index}, {reach} env steps ahead with coarse_stride="
+                f"{self.coarse_stride}) must fall on a fine token after the first free one, so the fine plan can hold "
+                f"it as its goal; the fine tokens lie at {fine[self.prefix_length + 1:]}: change waypoint_index or "
+                "coarse_stride."
+            )
 
     # --- Derived -------------------------------------------------------------------------------------
     @property
@@ -229,6 +279,16 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         P, stride = self.prefix_length, self.state_stride
         future = self.future_offsets or [j * stride for j in range(1, self.horizon - P + 1)]
         return [(k - (P - 1)) * stride for k in range(P)] + [int(o) for o in future]
+
+    @property
+    def coarse_token_offsets(self) -> list[int]:
+        """Env-step offset of each coarse token from the current state (token 0); needs ``coarse_stride``."""
+        return [k * self.coarse_stride for k in range(self.horizon)]
+
+    @property
+    def waypoint_fine_index(self) -> int:
+        """The fine token that holds the waypoint (the coarse token ``waypoint_index``) as its goal."""
+        return self.token_offsets.index(self.coarse_token_offsets[self.waypoint_index])
 
     def next_token(self, steps_since_plan: int) -> tuple[int, int]:
         """The planned token the policy heads for ``steps_since_plan`` (< the plan's span) steps after a plan,

@@ -50,6 +50,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             dim_feedforward=config.dim_feedforward,
             dropout=config.dropout,
             head=config.energy_head,
+            n_levels=2 if config.coarse_stride else 1,
         )
         self.inverse_dynamics = InverseDynamics(d, a, tuple(config.inverse_dynamics_hidden_dims))
         log_eta = torch.tensor(math.log(config.refine_step_size))
@@ -63,6 +64,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims[list(config.goal_dims)] = True
         self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
         self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
+        if config.coarse_stride:
+            self.register_buffer("coarse_offsets", torch.tensor(config.coarse_token_offsets), persistent=False)
         # (token, distance) to head for at each step between two plans (Eq. 13), fixed by the config
         self._action_targets = [config.next_token(s) for s in range(config.n_action_steps)]
         if config.use_ema:
@@ -161,10 +164,11 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         b, device = state.shape[0], state.device
 
         # Eq. 1: a strided sub-trajectory around the sampled frame; prefix and one future goal stay fixed.
-        target = memory.gather(index, self.token_offsets)  # (B, L, D)
+        level, window_index, offsets, goal_dims = self._training_windows(memory, index)
+        target = memory.gather(window_index, offsets)  # (B, L, D)
         lo, hi = cfg.goal_index_bounds
         goal_index = torch.randint(lo, hi + 1, (b,), device=device)
-        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, self.goal_dim_mask)
+        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, goal_dims, level)
 
         # Eq. 3: corrupt the free states, alpha ~ logit-normal, with a share of pure noise (alpha = 0).
         alpha = torch.sigmoid(cfg.alpha_logit_mean + cfg.alpha_logit_std * torch.randn(b, device=device))
@@ -203,6 +207,25 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             "step_size": self.step_size.item(),
         }
         return (loss.mean() if reduction == "mean" else loss), logs
+
+    def _training_windows(self, memory: StateMemory, index: Tensor):
+        """Per sample: its planning level, the frame its window starts at, the window's token offsets and the
+        goal's fixed dims ((D,) shared, (B, D) per sample or None for all). One level: the fine windows as
+        sampled. With ``coarse_stride``: a share of coarse windows, moved to frames with room for their span, and
+        a share of fine windows whose goal fixes every dim, as the waypoints of coarse-to-fine planning do."""
+        cfg, b, device = self.config, index.shape[0], index.device
+        if not cfg.coarse_stride:
+            return 0, index, self.token_offsets, self.goal_dim_mask
+        coarse = torch.rand(b, device=device) < cfg.coarse_batch_fraction
+        window_index = torch.where(
+            coarse, memory.respread(index, cfg.drop_n_last_frames, int(self.coarse_offsets[-1])), index
+        )
+        offsets = torch.where(coarse[:, None], self.coarse_offsets, self.token_offsets)
+        goal_dims = self.goal_dim_mask
+        if goal_dims is not None:
+            whole = ~coarse & (torch.rand(b, device=device) < cfg.waypoint_goal_prob)
+            goal_dims = goal_dims[None, :] | whole[:, None]
+        return coarse.long(), window_index, offsets, goal_dims
 
     # ------------------------------------------------------------------------------------------------
     # Inference (Eq. 9-13)
@@ -247,18 +270,53 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         # lerobot-eval runs select_action under inference_mode, which forbids the autograd that the
         # refinement needs: leave it and work on ordinary copies of the inputs.
         with torch.inference_mode(False):
-            return plan(
-                self._acting_modules()[0],
-                self._prefix().clone(),
-                goal.clone(),
-                cfg.planning_goal_indices,
-                cfg.horizon,
-                self.step_size.clone().detach(),
-                cfg.num_inference_refine_steps,
-                cfg.samples_per_candidate,
-                None if self.goal_dim_mask is None else self.goal_dim_mask.clone(),
-                cfg.energy_grad,
+            prefix, goal = self._prefix().clone(), goal.clone()
+            goal_dims = None if self.goal_dim_mask is None else self.goal_dim_mask.clone()
+            if not cfg.coarse_stride:
+                return self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
+            return self._coarse_to_fine_plan(prefix, goal, goal_dims)
+
+    def _plan_level(self, prefix: Tensor, goal: Tensor, goal_indices: list[int], goal_dims, level: int) -> Plan:
+        cfg = self.config
+        return plan(
+            self._acting_modules()[0],
+            prefix,
+            goal,
+            goal_indices,
+            cfg.horizon,
+            self.step_size.clone().detach(),
+            cfg.num_inference_refine_steps,
+            cfg.samples_per_candidate,
+            goal_dims,
+            cfg.energy_grad,
+            level,
+        )
+
+    def _coarse_to_fine_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None) -> Plan:
+        """The coarse plan picks when the goal is reached (Eq. 12 over coarse goal indices). Rows whose goal
+        falls inside the fine window plan toward it as with one level; the others toward the coarse plan's
+        waypoint, a whole state held at the fine token of the same env time."""
+        cfg = self.config
+        coarse = self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=1)
+        far = self.coarse_offsets[coarse.chosen_goal_index] > self.token_offsets[-1]
+        n_far = int(far.sum())
+        direct = via = None
+        if n_far < len(far):
+            direct = self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
+        if n_far:
+            waypoint = coarse.trajectory[:, cfg.waypoint_index].to(goal.dtype)
+            via = self._plan_level(prefix, waypoint, [cfg.waypoint_fine_index], None, level=0)
+        if direct is None or via is None:
+            chosen = via if direct is None else direct
+        else:
+            chosen = Plan(
+                trajectory=torch.where(far[:, None, None], via.trajectory, direct.trajectory),
+                energies=direct.energies,
+                goal_indices=direct.goal_indices,
+                chosen_goal_index=torch.where(far, via.chosen_goal_index, direct.chosen_goal_index),
             )
+        chosen.coarse, chosen.via_waypoint = coarse, far
+        return chosen
 
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
         """Eq. 13 from any step after the plan: head for the next planned token, j steps away."""
@@ -285,12 +343,23 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                     "energies": self._plan.energies.cpu(),
                     "goal_indices": self._plan.goal_indices.cpu(),
                     "chosen_goal_index": self._plan.chosen_goal_index.cpu(),
+                    **self._coarse_log(self._plan),
                 }
             )
         action = self._act(state, self._plan, self._steps_since_plan)
         self._steps_since_plan += 1
         self._episode_step += 1
         return action
+
+    @staticmethod
+    def _coarse_log(plan_: Plan) -> dict:
+        if plan_.coarse is None:
+            return {}
+        return {
+            "coarse_energies": plan_.coarse.energies.cpu(),
+            "coarse_chosen_goal_index": plan_.coarse.chosen_goal_index.cpu(),
+            "via_waypoint": plan_.via_waypoint.cpu(),
+        }
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -22,6 +22,9 @@ class Plan:
     energies: Tensor  # (B, C, N) final energy of every candidate t_g and noise draw
     goal_indices: Tensor  # (C,) candidate t_g
     chosen_goal_index: Tensor  # (B,) t_g of tau*
+    # coarse-to-fine planning (NEaRConfig.coarse_stride): the coarse plan, and which rows head for its waypoint
+    coarse: Plan | None = None
+    via_waypoint: Tensor | None = None  # (B,) bool
 
 
 def plan(
@@ -35,8 +38,10 @@ def plan(
     samples_per_candidate: int = 1,
     goal_dims: Tensor | None = None,
     energy_grad: str = "autograd",
+    level: int = 0,
 ) -> Plan:
-    """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row."""
+    """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row. ``goal_dims`` (D,) or
+    (B, D) are the goal's fixed dims; ``level`` the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride)."""
     b, p, d = prefix.shape
     c, n = len(goal_indices), samples_per_candidate
     rows = b * c * n
@@ -45,7 +50,9 @@ def plan(
     fixed = prefix.new_zeros(rows, horizon, d)
     fixed[:, :p] = prefix.repeat_interleave(c * n, dim=0)
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
-    free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims)
+    if goal_dims is not None and goal_dims.dim() == 2:
+        goal_dims = goal_dims.repeat_interleave(c * n, dim=0)
+    free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims, level)
     start = torch.where(free, torch.randn_like(fixed), fixed)  # Eq. 9: masked states are pure noise
     final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False,
                    energy_grad=energy_grad)[-1].states
