@@ -117,6 +117,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="override the budget's episodes per task on the final checkpoint (a quick look: give it a --tag)")
     p.add_argument("--curve_episodes", type=int, default=None,
                    help="override the budget's episodes per task on the other checkpoints (0: evaluate only the final one)")
+    p.add_argument("--eval_batch_size", type=int, default=1,
+                   help="envs lerobot-eval steps together, their plans batched (a faster evaluation, the same protocol)")
     p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
                    help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     args = p.parse_args(argv)
@@ -137,6 +139,8 @@ def main(argv: list[str] | None = None) -> None:
                 "so its rows stay apart")
     if bad := [d for d in args.datasets.split(",") if d not in DATASETS]:
         p.error(f"--datasets: unknown dataset(s) {bad}; the datasets are {', '.join(DATASETS)}")
+    if args.eval_batch_size < 1:
+        p.error("--eval_batch_size must be >= 1")
     rerun = [s for s in args.rerun.split(",") if s]
     if bad := [s for s in rerun if s not in STAGES[1:]]:
         p.error(f"--rerun: unknown stage(s) {bad}; the stages are {', '.join(STAGES[1:])}")

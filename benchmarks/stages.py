@@ -261,7 +261,7 @@ class Run:
             if not episodes:  # a budget without a curve evaluates its final checkpoint only
                 continue
             res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env,
-                           task=env_id(self.dataset))
+                           task=env_id(self.dataset), batch_size=self.args.eval_batch_size)
             curve.append({"step": step, "episodes_per_task": episodes, **res})
         return curve
 
@@ -321,7 +321,7 @@ class Run:
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
-            "train_args": list(args.train_args),
+            "train_args": list(args.train_args), "eval_batch_size": args.eval_batch_size,
         }  # fmt: skip
         write_text_atomic(path, json.dumps(result))
         return result

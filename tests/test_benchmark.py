@@ -149,7 +149,7 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     for module in (stages, common):  # every command a stage would start
         monkeypatch.setattr(module, "run", lambda cmd, log, env=None: commands.append(cmd))
     args = argparse.Namespace(
-        device="cpu", use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+        device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
     budget = run_benchmark.BUDGETS["cpu-1h"]
     run_dir = tmp_path / "runs" / "near_play_seed0"
     _finished_run_dir(run_dir)
@@ -165,14 +165,15 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
             shutil.rmtree(path)
         else:
             path.unlink()
+    args.eval_batch_size = 5  # --eval_batch_size: lerobot-eval steps 5 envs together
     with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
         run.result()
-    assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval")
+    assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval") and "--eval.batch_size=5" in commands[0]
 
 
 def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
     """OGBench's 1024 frames per step: the loader's 256 plus 3 x 256 drawn from memory, counted in the result."""
-    args = argparse.Namespace(device="cpu", use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
     budget = run_benchmark.BUDGETS["cpu-1h"]
     for method in ("gcbc", "gciql", "near"):
         run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
@@ -224,7 +225,7 @@ from dataclasses import replace
 from pathlib import Path
 from benchmarks import run_benchmark, stages
 root, run_dir, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
-args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
+args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
                           train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])
 budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
 run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, {})
@@ -271,7 +272,7 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     first_saved = max(common.checkpoints(run_dir / "train"))
     assert first_saved < steps and not (run_dir / "train.json").exists()
 
-    args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
                               train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])  # fmt: skip
     budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), run_dir, args, env)
@@ -301,7 +302,7 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    args = argparse.Namespace(device="cpu", use_amp=False, threads=1, budget="smoke", tag="",
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
                               train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2",
                                           "--policy.dim_model=16", "--policy.n_layers=1", "--policy.n_heads=2"])  # fmt: skip
     # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
