@@ -110,8 +110,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--stages", default="runs,report", help="'runs' (every stage of each run), 'report', or both")
     p.add_argument("--rerun", default="", help=f"comma-separated stages to redo for the selected runs: {', '.join(STAGES[1:])}")
     p.add_argument("--tag", default="", help="names a recipe variant: its runs get rows of their own")
-    p.add_argument("--train_args", nargs="*", default=[], help="extra lerobot-train flags of a variant, e.g. "
-                   "--train_args=--policy.num_train_refine_steps=1 (give it a --tag)")
+    p.add_argument("--train_args", action="append", default=None, help="an extra lerobot-train flag of a variant, "
+                   "e.g. --train_args=--policy.num_train_refine_steps=1; repeat it for several (give it a --tag)")
     p.add_argument("--train_seconds", type=float, default=None, help="override the budget's training wall-clock")
     p.add_argument("--eval_episodes", type=int, default=None,
                    help="override the budget's episodes per task on the final checkpoint (a quick look: give it a --tag)")
@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
                    help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     args = p.parse_args(argv)
+    args.train_args = args.train_args or []
     budget = BUDGETS[args.budget]
     if args.train_seconds:
         budget = replace(budget, train_seconds=args.train_seconds)
