@@ -162,14 +162,16 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         j_max = max(int(j) for j in held[0][1][0]["held_out"]["inverse_dynamics_r2_mean"])
         lines += [
             "", "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
-            "target j env steps ahead, and the planner's first free token (one stride ahead, planned from noise).", "",
-            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: objects | plan: all varying dims |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "target j env steps ahead, the planner's first free token (one stride ahead, planned from noise) and, with "
+            "coarse-to-fine planning, the coarse plan's waypoint on the objects.", "",
+            f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: objects | plan: all varying dims | waypoint: objects |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
         for (method, dataset, dims), runs in held:
             h = [r["held_out"] for r in runs]
             idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
             plan = [_mean_r2([x["plan_next_token_r2"].get(k) for x in h]) for k in ("effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims")]
+            plan.append(_mean_r2([x.get("plan_waypoint_r2", {}).get("objects") for x in h]))
             lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
     lines += suite_table(by)
     lines += ["", "Published references on cube-single (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",

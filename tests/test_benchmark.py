@@ -54,6 +54,8 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     _fake_run(tmp_path, "near", "play", 1, [100, 60, 60, 40, 0], held_out=_held_out(0.8, 0.6))
     _fake_run(tmp_path, "gcbc", "noisy", 0, [0, 0, 20, 0, 0])
     _fake_run(tmp_path, "near", "play", 0, [100, 100, 100, 100, 100], goal_dims=[19, 20, 21], tag="-cube")
+    coarse = {**_held_out(0.9, 0.8), "plan_waypoint_r2": {"objects": 0.55}}
+    _fake_run(tmp_path, "near", "play", 0, [0, 0, 0, 0, 0], tag="-coarse", held_out=coarse)
     report.write_report(tmp_path, "smoke", run_benchmark.BUDGETS["smoke"])
     table = (tmp_path / "results.md").read_text()
     near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
@@ -68,7 +70,9 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
     # the held-out table: inverse model at j = 1 and j = stride, planner per dim group, averaged over seeds
     held = [line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play | 0.85")]
-    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | – | 0.70 |"], table
+    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | – | 0.70 | – |"], table
+    # a coarse-to-fine run's waypoint, in the last column
+    assert any(line.startswith("| near-coarse (") and line.endswith("| 0.55 |") for line in table.splitlines()), table
     assert "inverse model j = 8" in table
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
     assert summary["near-cube/play"]["overall_mean"] == 100 and summary["near-cube/play"]["n_seeds"] == 1

@@ -119,6 +119,20 @@ def test_coarse_to_fine_trains_and_its_checkpoint_acts_the_same(coarse_trained, 
     assert torch.equal(actions[0], actions[1])
 
 
+def test_held_out_errors_measure_the_waypoint(coarse_trained, tiny_dataset):
+    """lerobot-near-diagnose's held-out table gains the coarse plan's waypoint, which training must improve."""
+    from lerobot_near.policies.near.held_out import held_out_errors
+
+    ds, _ = tiny_dataset
+    policy, pre, *_ = coarse_trained
+    torch.manual_seed(0)
+    untrained, untrained_pre, _ = make_tiny_policy(ds, **COARSE)
+    before = held_out_errors(untrained.eval(), untrained_pre, str(ds.root), n_samples=512)["plan_waypoint_r2"]
+    after = held_out_errors(policy, pre, str(ds.root), n_samples=512)["plan_waypoint_r2"]
+    assert set(after) == {"effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims"}
+    assert after["all_varying_dims"] > before["all_varying_dims"] + 0.2, (before, after)
+
+
 @pytest.mark.parametrize(
     "bad, message",
     [
