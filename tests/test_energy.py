@@ -149,3 +149,35 @@ def test_plan_returns_the_minimum_energy_trajectory_recomputed_independently():
         if checked_late_draw:
             break
     assert checked_late_draw, "no seed put the minimum on a later draw of a later candidate"
+
+
+def test_plan_with_per_row_candidates_and_a_warm_start():
+    """Warm-started replanning (NEaRConfig.warm_start_alpha): each row refines its own goal indices, and the free
+    states start at sqrt(a) init + sqrt(1 - a) eps, the training corruption of Eq. 3, instead of pure noise."""
+    import lerobot_near.policies.near.planning as planning
+
+    torch.manual_seed(2)
+    energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32).eval()
+    prefix, goal, init = torch.randn(2, 1, 5), torch.randn(2, 5), torch.randn(2, 6, 5)
+    candidates = torch.tensor([[2, 3], [4, 5]])
+    starts = []
+    original = planning.refine
+
+    def recording(energy, states, *args, **kwargs):
+        starts.append(states)
+        return original(energy, states, *args, **kwargs)
+
+    try:
+        planning.refine = recording
+        torch.manual_seed(3)
+        result = plan(energy, prefix, goal, candidates, horizon=6, step_size=torch.tensor(1.0), n_steps=1,
+                      init=init, init_alpha=0.64)  # fmt: skip
+    finally:
+        planning.refine = original
+    assert result.chosen_goal_index[0] in (2, 3) and result.chosen_goal_index[1] in (4, 5)
+    assert torch.equal(result.trajectory[torch.arange(2), result.chosen_goal_index], goal)
+    torch.manual_seed(3)
+    eps = torch.randn(4, 6, 5)
+    free, _ = boundary_mask(candidates.reshape(-1), 6, 5, 1)
+    expected = 0.8 * init.repeat_interleave(2, dim=0) + 0.6 * eps
+    torch.testing.assert_close(starts[0][free], expected[free])

@@ -216,6 +216,10 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
         (dict(future_offsets=[2, 4, 4, 8, 12]), "strictly increasing"),
         (dict(future_offsets=[2, 4, 8, 12, 20], n_action_steps=5), "step 4 after a plan heads for a token 4"),
         (dict(future_offsets=[3, 4, 8, 12, 20]), "beyond the inverse model's state_stride=2"),
+        (dict(warm_start_alpha=1.0), r"warm_start_alpha must be in \(0, 1\)"),
+        (dict(warm_start_alpha=0.5, n_action_steps=3), "n_action_steps a multiple of state_stride=2"),
+        (dict(warm_start_alpha=0.5, coarse_stride=4), "one planning level"),
+        (dict(warm_start_alpha=0.5, warm_start_goal_offsets=[]), "at least one goal index offset"),
     ],
 )
 def test_config_rejects_bad_knobs(bad, message):
@@ -409,3 +413,41 @@ def test_processors_saved_under_the_old_step_names_still_load(trained, tmp_path)
     expected, actual = pre(dict(obs)), loaded(dict(obs))
     assert torch.equal(expected["observation.goal"], actual["observation.goal"])
     assert torch.equal(expected["observation.state"], actual["observation.state"])
+
+
+def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkeypatch):
+    """With warm_start_alpha, every plan after an episode's first starts from the previous one moved on by the K / stride
+    tokens elapsed, and refines the goal indices around its choice (moved on too, kept in range); a reset or
+    predict_action_chunk plans from noise again."""
+    import lerobot_near.policies.near.modeling_near as modeling
+
+    ds, _ = tiny_dataset
+    policy, pre, _ = make_tiny_policy(ds, warm_start_alpha=0.5, warm_start_goal_offsets=[-1, 0, 1], n_action_steps=2)
+    calls, plans = [], []
+    original = modeling.plan
+
+    def recording(*args):
+        calls.append(args)
+        plans.append(original(*args))
+        return plans[-1]
+
+    monkeypatch.setattr(modeling, "plan", recording)
+    obs = pre(_obs())
+    policy.reset()
+    with torch.inference_mode():
+        for _ in range(3):
+            policy.select_action(obs)
+    (_, _, _, goals0, *_, init0, _), (_, _, _, goals1, *_, init1, alpha1) = calls
+    assert init0 is None and goals0 == policy.config.planning_goal_indices  # the episode's first plan: from noise
+    assert alpha1 == 0.5
+    # moved on by one token (K = stride = 2), the last token repeated; the goal indices around the first choice
+    first = plans[0].trajectory
+    assert torch.equal(init1, torch.cat([first[:, 1:], first[:, -1:]], dim=1))
+    expected_goals = (plans[0].chosen_goal_index[:, None] - 1 + torch.tensor([-1, 0, 1])).clamp(2, 5)
+    assert torch.equal(goals1, expected_goals)
+    policy.predict_action_chunk(obs)
+    assert calls[-1][-2] is None  # a chunk is planned from noise
+    policy.reset()
+    with torch.inference_mode():
+        policy.select_action(obs)
+    assert calls[-1][-2] is None

@@ -27,6 +27,10 @@ Departures from the paper's description (measured effects: README "Departures", 
   goal. Training draws ``coarse_batch_fraction`` of each batch as coarse windows and fixes every dim of the
   goal on ``waypoint_goal_prob`` of the fine ones. Still NEaR at both levels: one scalar energy, refinement
   under boundary constraints, the minimum-energy choice among goal indices, inverse dynamics on the fine plan.
+* ``warm_start_alpha`` (off by default, for planning speed): after an episode's first plan, a replanning call
+  starts from the previous plan moved on by the tokens elapsed since, corrupted as in training (Eq. 3 with
+  alpha = ``warm_start_alpha``) rather than from pure noise (Eq. 9), and refines only the goal indices
+  ``warm_start_goal_offsets`` around the previous choice.
 * The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
@@ -136,6 +140,14 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # goal_dims when lerobot-train builds the policy on a dataset, so the saved config holds both.
     goal_groups: list[str] | None = None
 
+    # Warm-started replanning (a departure, for planning speed; None: every plan starts from noise, Eq. 9). With
+    # alpha in (0, 1), a replanning call after the episode's first starts its free states at
+    # sqrt(alpha) s_prev + sqrt(1 - alpha) eps, s_prev the previous plan moved on by the tokens elapsed since (the
+    # corruption of Eq. 3, which training draws alpha for), so fewer refinement steps can do.
+    warm_start_alpha: float | None = None
+    # ... and refines only these goal indices relative to the previous plan's, moved on the same way.
+    warm_start_goal_offsets: list[int] = field(default_factory=lambda: [-1, 0, 1])
+
     # --- Weight averaging --------------------------------------------------------------------------------
     # Plan and act with an exponential moving average of the weights (updated after every optimizer step);
     # short CPU-budget runs end mid-descent, and the average is the steadier model.
@@ -220,6 +232,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             )
         if self.coarse_stride is not None:
             self._check_coarse_level()
+        if self.warm_start_alpha is not None:
+            self._check_warm_start()
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
                 f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
@@ -258,6 +272,18 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 f"it as its goal; the fine tokens lie at {fine[self.prefix_length + 1:]}: change waypoint_index or "
                 "coarse_stride."
             )
+
+    def _check_warm_start(self) -> None:
+        if not 0.0 < self.warm_start_alpha < 1.0:
+            raise ConfigError(f"warm_start_alpha must be in (0, 1) (or None: no warm start), got {self.warm_start_alpha}.")
+        if self.future_offsets is not None or self.coarse_stride is not None or self.n_action_steps % self.state_stride:
+            raise ConfigError(
+                "warm_start_alpha moves the previous plan on by whole tokens: it needs uniform tokens (no future_offsets), "
+                f"one planning level (no coarse_stride) and n_action_steps a multiple of state_stride={self.state_stride} "
+                f"(got n_action_steps={self.n_action_steps})."
+            )
+        if not self.warm_start_goal_offsets:
+            raise ConfigError("warm_start_goal_offsets must name at least one goal index offset, e.g. [-1, 0, 1].")
 
     # --- Derived -------------------------------------------------------------------------------------
     @property

@@ -265,18 +265,37 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             tokens.append(history[max(len(history) - 1 - back, 0)])
         return torch.stack(tokens, dim=1)
 
-    def _make_plan(self, goal: Tensor) -> Plan:
+    def _make_plan(self, goal: Tensor, previous: Plan | None = None) -> Plan:
+        """The plan from the current state history; ``previous`` (the last plan of this episode) warm-starts it
+        when ``warm_start_alpha`` is set."""
         cfg = self.config
         # lerobot-eval runs select_action under inference_mode, which forbids the autograd that the
         # refinement needs: leave it and work on ordinary copies of the inputs.
         with torch.inference_mode(False):
             prefix, goal = self._prefix().clone(), goal.clone()
             goal_dims = None if self.goal_dim_mask is None else self.goal_dim_mask.clone()
-            if not cfg.coarse_stride:
-                return self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
-            return self._coarse_to_fine_plan(prefix, goal, goal_dims)
+            if cfg.coarse_stride:
+                return self._coarse_to_fine_plan(prefix, goal, goal_dims)
+            if cfg.warm_start_alpha is not None and previous is not None:
+                init, goal_indices = self._warm_start(previous)
+                return self._plan_level(prefix, goal, goal_indices, goal_dims, level=0, init=init)
+            return self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
 
-    def _plan_level(self, prefix: Tensor, goal: Tensor, goal_indices: list[int], goal_dims, level: int) -> Plan:
+    def _warm_start(self, previous: Plan) -> tuple[Tensor, Tensor]:
+        """The previous plan moved on by the tokens elapsed since (its last token repeated at the end), and the
+        goal indices around its own, moved on the same way and kept among the planning candidates."""
+        cfg = self.config
+        shift = cfg.n_action_steps // cfg.state_stride
+        trajectory = previous.trajectory
+        init = torch.cat([trajectory[:, shift:], trajectory[:, -1:].expand(-1, shift, -1)], dim=1)
+        offsets = torch.as_tensor(cfg.warm_start_goal_offsets, device=trajectory.device)
+        allowed = cfg.planning_goal_indices
+        goal_indices = (previous.chosen_goal_index[:, None] - shift + offsets).clamp(min(allowed), max(allowed))
+        return init, goal_indices
+
+    def _plan_level(
+        self, prefix: Tensor, goal: Tensor, goal_indices, goal_dims, level: int, init: Tensor | None = None
+    ) -> Plan:
         cfg = self.config
         return plan(
             self._acting_modules()[0],
@@ -290,6 +309,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims,
             cfg.energy_grad,
             level,
+            init,
+            cfg.warm_start_alpha or 0.0,
         )
 
     def _coarse_to_fine_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None) -> Plan:
@@ -335,7 +356,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             self.reset()  # a new batch size means new episodes
         self._history.append(state)
         if self._plan is None or self._steps_since_plan >= self.config.n_action_steps:
-            self._plan = self._make_plan(goal)
+            self._plan = self._make_plan(goal, previous=self._plan)
             self._steps_since_plan = 0
             self.plan_log.append(
                 {

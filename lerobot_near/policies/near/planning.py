@@ -20,7 +20,7 @@ class Plan:
 
     trajectory: Tensor  # (B, L, D) normalized states, tau* of Eq. 12
     energies: Tensor  # (B, C, N) final energy of every candidate t_g and noise draw
-    goal_indices: Tensor  # (C,) candidate t_g
+    goal_indices: Tensor  # (C,) candidate t_g, or (B, C): each row's own
     chosen_goal_index: Tensor  # (B,) t_g of tau*
     # coarse-to-fine planning (NEaRConfig.coarse_stride): the coarse plan, and which rows head for its waypoint
     coarse: Plan | None = None
@@ -31,7 +31,7 @@ def plan(
     energy: TrajectoryEnergy,
     prefix: Tensor,
     goal: Tensor,
-    goal_indices: list[int],
+    goal_indices: list[int] | Tensor,
     horizon: int,
     step_size: Tensor,
     n_steps: int,
@@ -39,21 +39,30 @@ def plan(
     goal_dims: Tensor | None = None,
     energy_grad: str = "autograd",
     level: int = 0,
+    init: Tensor | None = None,
+    init_alpha: float = 0.0,
 ) -> Plan:
-    """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row. ``goal_dims`` (D,) or
-    (B, D) are the goal's fixed dims; ``level`` the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride)."""
+    """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row.
+
+    ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,) or (B, D): the goal's
+    fixed dims. ``level``: the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride). ``init`` (B, L, D):
+    free states start at sqrt(init_alpha) init + sqrt(1 - init_alpha) eps (a warm start) instead of noise."""
     b, p, d = prefix.shape
-    c, n = len(goal_indices), samples_per_candidate
-    rows = b * c * n
     candidates = torch.as_tensor(goal_indices, device=prefix.device)
-    goal_index = candidates[None, :, None].expand(b, c, n).reshape(rows)
+    per_row = candidates.expand(b, -1) if candidates.dim() == 1 else candidates
+    c, n = per_row.shape[1], samples_per_candidate
+    rows = b * c * n
+    goal_index = per_row[:, :, None].expand(b, c, n).reshape(rows)
     fixed = prefix.new_zeros(rows, horizon, d)
     fixed[:, :p] = prefix.repeat_interleave(c * n, dim=0)
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
     if goal_dims is not None and goal_dims.dim() == 2:
         goal_dims = goal_dims.repeat_interleave(c * n, dim=0)
     free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims, level)
-    start = torch.where(free, torch.randn_like(fixed), fixed)  # Eq. 9: masked states are pure noise
+    noise = torch.randn_like(fixed)  # Eq. 9: masked states are pure noise
+    if init is not None:
+        noise = init_alpha**0.5 * init.repeat_interleave(c * n, dim=0) + (1 - init_alpha) ** 0.5 * noise
+    start = torch.where(free, noise, fixed)
     final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False,
                    energy_grad=energy_grad)[-1].states
     with torch.no_grad():
@@ -64,5 +73,5 @@ def plan(
         trajectory=trajectory.detach(),
         energies=final_energy.view(b, c, n),
         goal_indices=candidates,
-        chosen_goal_index=candidates[best // n],
+        chosen_goal_index=per_row[torch.arange(b, device=prefix.device), best // n],
     )
