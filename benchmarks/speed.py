@@ -196,14 +196,17 @@ def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, 
                 torch.cuda.synchronize()
             dt = time.perf_counter() - t
             (plan_times if len(policy.plan_log) > replans else step_times).append(dt)
-    k = policy.config.n_action_steps
+    cfg = policy.config
+    k = cfg.n_action_steps
+    # the first plan of an episode is not timed: with a warm start, the later ones refine fewer candidates
+    candidates = cfg.warm_start_goal_offsets if cfg.warm_start_alpha is not None else cfg.planning_goal_indices
     per_plan, per_follow = float(np.median(plan_times[1:])), float(np.median(step_times))
     return {
         "plan_ms_per_call": 1000 * per_plan,
         "ms_per_env_step": 1000 * (per_plan + (k - 1) * per_follow) / k,
         "follow_ms_per_step": 1000 * per_follow,
-        "candidates": len(policy.config.planning_goal_indices) * policy.config.samples_per_candidate,
-        "inference_refine_steps": policy.config.num_inference_refine_steps,
+        "candidates": len(candidates) * cfg.samples_per_candidate,
+        "inference_refine_steps": cfg.num_inference_refine_steps,
         "n_envs": n_envs,
     }
 
@@ -220,6 +223,8 @@ def main():
     p.add_argument("--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak")
     p.add_argument("--interleave", default="", help="comma-separated energy_grad modes (autograd,analytic,compiled) "
                    "to time against each other in alternating blocks of one process, instead of the plain timing")
+    p.add_argument("--planning_only", action="store_true", help="time only the replanning calls (e.g. of inference "
+                   "settings: --policy.num_inference_refine_steps=1 --policy.warm_start_alpha=0.5)")
     p.add_argument("--profile", action="store_true", help="also profile the training step: time per op, and each "
                    "matmul shape's GFLOP/s in the step against the same matmul alone")
     args, rest = p.parse_known_args()
@@ -235,6 +240,10 @@ def main():
     if args.interleave:
         rounds = max(args.steps // 5, 1)
         result.update(interleaved_training(policy, args.interleave.split(","), args.batch_size, rounds, args.device, args.use_amp))
+        print(json.dumps(result, indent=1))
+        return
+    if args.planning_only:
+        result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
         print(json.dumps(result, indent=1))
         return
     result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))
