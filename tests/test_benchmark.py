@@ -203,7 +203,7 @@ def test_a_budget_without_a_curve_evaluates_only_its_final_checkpoint(tmp_path, 
     evaluated = []
     monkeypatch.setattr(stages, "evaluate", lambda ckpt, out, episodes, *a, **k: evaluated.append((ckpt.parent.name, episodes)) or {})
     budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3, curve_episodes=0)
-    args = argparse.Namespace(device="cpu")
+    args = argparse.Namespace(device="cpu", eval_batch_size=1)
     stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {}).evaluate(10)
     assert evaluated == [("000010", 3)]
 
