@@ -218,7 +218,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             return 0, index, self.token_offsets, self.goal_dim_mask
         coarse = torch.rand(b, device=device) < cfg.coarse_batch_fraction
         window_index = torch.where(
-            coarse, memory.respread(index, cfg.drop_n_last_frames, int(self.coarse_offsets[-1])), index
+            coarse, memory.respread(index, cfg.drop_n_last_frames, cfg.coarse_token_offsets[-1]), index
         )
         offsets = torch.where(coarse[:, None], self.coarse_offsets, self.token_offsets)
         goal_dims = self.goal_dim_mask

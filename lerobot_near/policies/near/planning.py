@@ -44,8 +44,8 @@ def plan(
 ) -> Plan:
     """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row.
 
-    ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,) or (B, D): the goal's
-    fixed dims. ``level``: the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride). ``init`` (B, L, D):
+    ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,): the goal's fixed dims
+    (None: all). ``level``: the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride). ``init`` (B, L, D):
     free states start at sqrt(init_alpha) init + sqrt(1 - init_alpha) eps (a warm start) instead of noise."""
     b, p, d = prefix.shape
     candidates = torch.as_tensor(goal_indices, device=prefix.device)
@@ -56,8 +56,6 @@ def plan(
     fixed = prefix.new_zeros(rows, horizon, d)
     fixed[:, :p] = prefix.repeat_interleave(c * n, dim=0)
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
-    if goal_dims is not None and goal_dims.dim() == 2:
-        goal_dims = goal_dims.repeat_interleave(c * n, dim=0)
     free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims, level)
     noise = torch.randn_like(fixed)  # Eq. 9: masked states are pure noise
     if init is not None:
