@@ -92,3 +92,39 @@ def dims_of_groups(state_names: list[str] | tuple[str, ...], groups: list[str] |
 def object_goal_dims(state_names: list[str] | tuple[str, ...]) -> list[int]:
     """The dims an OGBench success test reads (see the module docstring)."""
     return dims_of_groups(state_names, [OBJECTS])
+
+
+# OGBench's success radii (``_compute_successes``: 0.04 m for a cube, the drawer and the window; a button's state
+# must match) in observation units: ``compute_observation`` scales positions from metres, cubes x10, the drawer x18,
+# the window x15. Those scalers are locals of that method, so they are written here; tests/test_subgoals.py checks
+# these radii against OGBench's own success test on a built env. A one-hot button state differs by sqrt(2) or 0.
+_SUCCESS_RADII: tuple[tuple[re.Pattern, float], ...] = (
+    (re.compile(r"^cube(_\d+)?_pos$"), 0.04 * 10),
+    (re.compile(r"^drawer_pos$"), 0.04 * 18),
+    (re.compile(r"^window_pos$"), 0.04 * 15),
+    (re.compile(r"^button_\d+_state$"), 0.5),
+)
+
+
+def success_radius(group: str) -> float:
+    """The Euclidean distance (observation units) within which OGBench counts ``group`` as at its goal."""
+    for pattern, radius in _SUCCESS_RADII:
+        if pattern.match(group):
+            return radius
+    raise KeyError(f"{group!r} is not a group OGBench's success tests read (cube, button state, drawer, window)")
+
+
+def goal_object_groups(
+    state_names: list[str] | tuple[str, ...], groups: list[str] | tuple[str, ...]
+) -> list[tuple[str, list[int]]]:
+    """``groups`` split into single objects, each with its dims (``objects`` expands to every object group a
+    success test reads), in state order."""
+    expanded: list[str] = []
+    for group in groups:
+        if group == OBJECTS:
+            expanded += [g for g in dict.fromkeys(group_of(n) for n in state_names) if OBJECT_GOAL_GROUP.match(g)]
+        else:
+            expanded.append(group)
+    expanded = list(dict.fromkeys(expanded))
+    named = [(g, dims_of_groups(state_names, [g])) for g in expanded]
+    return sorted(named, key=lambda item: item[1][0])

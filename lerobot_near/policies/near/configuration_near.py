@@ -31,6 +31,11 @@ Departures from the paper's description (measured effects: README "Departures", 
   starts from the previous plan moved on by the tokens elapsed since, corrupted as in training (Eq. 3 with
   alpha = ``warm_start_alpha``) rather than from pure noise (Eq. 9), and refines only the goal indices
   ``warm_start_goal_offsets`` around the previous choice.
+* ``object_subgoals`` (off by default; the suite's multi-object tasks): the goal's object groups (each cube,
+  button, the drawer, the window) are pursued one at a time. Every plan clamps one group that is not yet within
+  OGBench's success radius of its goal; the candidates are goal indices x those groups and the lowest energy
+  wins (Eq. 12 over both), so two pick-and-places or a chain of subtasks become one-group plans that each fit
+  the window. Training clamps one random group on ``subgoal_prob`` of the windows, all goal dims on the rest.
 * The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
@@ -140,6 +145,17 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # goal_dims when lerobot-train builds the policy on a dataset, so the saved config holds both.
     goal_groups: list[str] | None = None
 
+    # Object subgoals (a departure, see the module docstring): plan for one unfinished object group at a time.
+    object_subgoals: bool = False
+    # Share of training windows whose goal clamps one random object group instead of every goal dim.
+    subgoal_prob: float = 0.5
+    # Each object group's dims and success radius (observation units): resolved from goal_groups and the dataset's
+    # dim names when lerobot-train builds the policy (lerobot_near.envs.layout), so the saved config holds them.
+    subgoal_dims: list[list[int]] | None = None
+    subgoal_radii: list[float] | None = None
+    # Raw state units per normalized unit (per dim), filled from the training dataset's stats.
+    subgoal_state_scale: list[float] | None = None
+
     # Warm-started replanning (a departure, for planning speed; None: every plan starts from noise, Eq. 9). With
     # alpha in (0, 1), a replanning call after the episode's first starts its free states at
     # sqrt(alpha) s_prev + sqrt(1 - alpha) eps, s_prev the previous plan moved on by the tokens elapsed since (the
@@ -234,6 +250,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             self._check_coarse_level()
         if self.warm_start_alpha is not None:
             self._check_warm_start()
+        if self.object_subgoals:
+            self._check_subgoals()
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
                 f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
@@ -284,6 +302,27 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             )
         if not self.warm_start_goal_offsets:
             raise ConfigError("warm_start_goal_offsets must name at least one goal index offset, e.g. [-1, 0, 1].")
+
+    def _check_subgoals(self) -> None:
+        if not 0.0 <= self.subgoal_prob <= 1.0:
+            raise ConfigError(f"subgoal_prob must be in [0, 1], got {self.subgoal_prob}.")
+        if self.coarse_stride is not None or self.warm_start_alpha is not None:
+            raise ConfigError(
+                "object_subgoals plans each object group from noise on one level: turn off coarse_stride and "
+                "warm_start_alpha, or object_subgoals."
+            )
+        if (self.subgoal_dims is None) != (self.subgoal_radii is None) or (
+            self.subgoal_dims is not None and len(self.subgoal_dims) != len(self.subgoal_radii)
+        ):
+            raise ConfigError(
+                f"subgoal_dims ({self.subgoal_dims}) and subgoal_radii ({self.subgoal_radii}) must name the same "
+                "groups, one radius per group; leave both unset to resolve them from goal_groups."
+            )
+        if not self.goal_groups and self.subgoal_dims is None:
+            raise ConfigError(
+                "object_subgoals needs the goal's object groups: give --policy.goal_groups='[objects]' (resolved on "
+                "the dataset's dim names) or subgoal_dims with subgoal_radii."
+            )
 
     # --- Derived -------------------------------------------------------------------------------------
     @property
@@ -369,6 +408,18 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 f"(the groups are dims {dims}): give one of them."
             )
         self.goal_dims = dims
+        if self.object_subgoals and self.subgoal_dims is None:
+            from lerobot_near.envs.layout import goal_object_groups, success_radius
+
+            try:
+                groups = goal_object_groups(list(names), self.goal_groups)
+                radii = [success_radius(g) for g, _ in groups]
+            except KeyError as e:
+                raise ConfigError(
+                    f"object_subgoals splits goal_groups={self.goal_groups} into objects with a success radius each: "
+                    f"{e.args[0]}; clamp only object groups (e.g. [objects])."
+                ) from None
+            self.subgoal_dims, self.subgoal_radii = [dims for _, dims in groups], radii
 
     def validate_features(self) -> None:
         self.check_state_and_action("plans over states")
@@ -383,4 +434,22 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 raise ConfigError(
                     f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim}) "
                     f"(this policy's states have {self.state_dim} dims: does the config belong to another env?)."
+                )
+        if self.object_subgoals:
+            if self.subgoal_dims is None:
+                raise ConfigError(
+                    "object_subgoals' groups are resolved from goal_groups on a dataset's dim names when lerobot-train "
+                    "builds the policy; without a dataset give --policy.subgoal_dims and --policy.subgoal_radii."
+                )
+            allowed = set(range(self.state_dim)) if self.goal_dims is None else set(self.goal_dims)
+            stray = sorted({d for dims in self.subgoal_dims for d in dims} - allowed)
+            if stray or not self.subgoal_dims or not all(self.subgoal_dims):
+                raise ConfigError(
+                    f"subgoal_dims={self.subgoal_dims} must be non-empty groups of the goal's dims (goal_dims="
+                    f"{self.goal_dims}); dims {stray} are not."
+                )
+            if self.subgoal_state_scale is not None and len(self.subgoal_state_scale) != self.state_dim:
+                raise ConfigError(
+                    f"subgoal_state_scale has {len(self.subgoal_state_scale)} entries for {self.state_dim} state dims: "
+                    "it belongs to another dataset; leave it unset to fill it from this one's stats."
                 )

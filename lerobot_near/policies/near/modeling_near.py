@@ -64,6 +64,19 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims[list(config.goal_dims)] = True
         self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
         self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
+        if config.object_subgoals:
+            masks = torch.zeros(len(config.subgoal_dims), d, dtype=torch.bool)
+            for g, dims in enumerate(config.subgoal_dims):
+                masks[g, list(dims)] = True
+            self.register_buffer("subgoal_masks", masks, persistent=False)
+            self.register_buffer("subgoal_radii", torch.tensor(config.subgoal_radii), persistent=False)
+            # Raw state units per normalized unit, to test a group against its success radius: kept in the config
+            # (inference has no dataset stats), filled from the training dataset's stats; NaN until then.
+            if config.subgoal_state_scale is None and dataset_stats is not None:
+                config.subgoal_state_scale = self._state_scale(dataset_stats).tolist()
+            scale = config.subgoal_state_scale
+            scale = torch.full((d,), float("nan")) if scale is None else torch.tensor(scale, dtype=torch.float32)
+            self.register_buffer("state_scale", scale, persistent=False)
         if config.coarse_stride:
             self.register_buffer("coarse_offsets", torch.tensor(config.coarse_token_offsets), persistent=False)
         # (token, distance) to head for at each step between two plans (Eq. 13), fixed by the config
@@ -79,6 +92,12 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         if dataset_meta is not None and dataset_stats is not None:
             self.memory = self._load_memory(dataset_meta, dataset_stats)
         self.reset()
+
+    def _state_scale(self, dataset_stats) -> Tensor:
+        d = self.config.state_dim
+        mode = self.config.normalization_mapping["STATE"]
+        normalize = feature_normalizer(dataset_stats, OBS_STATE, mode, self.config.state_std_floor)
+        return 1.0 / (normalize(torch.ones(d)) - normalize(torch.zeros(d)))
 
     def _check_episode_lengths(self, dataset_meta) -> None:
         """Every training window spans ``drop_n_last_frames + 1`` frames of one episode: say which episodes
@@ -214,6 +233,11 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         sampled. With ``coarse_stride``: a share of coarse windows, moved to frames with room for their span, and
         a share of fine windows whose goal fixes every dim, as the waypoints of coarse-to-fine planning do."""
         cfg, b, device = self.config, index.shape[0], index.device
+        if cfg.object_subgoals:
+            one = torch.rand(b, device=device) < cfg.subgoal_prob
+            group = self.subgoal_masks[torch.randint(len(self.subgoal_masks), (b,), device=device)]
+            everything = self.goal_dim_mask if self.goal_dim_mask is not None else torch.ones_like(group[0])
+            return 0, index, self.token_offsets, torch.where(one[:, None], group, everything[None, :])
         if not cfg.coarse_stride:
             return 0, index, self.token_offsets, self.goal_dim_mask
         coarse = torch.rand(b, device=device) < cfg.coarse_batch_fraction
@@ -276,6 +300,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims = None if self.goal_dim_mask is None else self.goal_dim_mask.clone()
             if cfg.coarse_stride:
                 return self._coarse_to_fine_plan(prefix, goal, goal_dims)
+            if cfg.object_subgoals:
+                return self._subgoal_plan(prefix, goal, goal_dims)
             if cfg.warm_start_alpha is not None and previous is not None:
                 init, goal_indices = self._warm_start(previous)
                 return self._plan_level(prefix, goal, goal_indices, goal_dims, level=0, init=init)
@@ -339,6 +365,46 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         chosen.coarse, chosen.via_waypoint = coarse, far
         return chosen
 
+    def unfinished_groups(self, state: Tensor, goal: Tensor) -> Tensor:
+        """(B, G) bool: the object groups of normalized ``state`` not yet within their success radius of ``goal``."""
+        if torch.isnan(self.state_scale).any():
+            raise RuntimeError(
+                "object_subgoals tests each object against its success radius in the dataset's units, but this "
+                "policy's config has no subgoal_state_scale (it was built without the dataset's stats, or trained "
+                "without object_subgoals): train with --policy.object_subgoals=true, or evaluate without it."
+            )
+        gap = ((state - goal) * self.state_scale).square()
+        distance = (gap[:, None, :] * self.subgoal_masks).sum(dim=-1).sqrt()
+        return distance > self.subgoal_radii
+
+    def _subgoal_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None) -> Plan:
+        """Eq. 12 over goal indices x the object groups not yet at their goal: one plan per group clamps only
+        that group's goal; each row takes its lowest-energy plan among its unfinished groups (all goal dims
+        when none is left)."""
+        cfg = self.config
+        unfinished = self.unfinished_groups(prefix[:, -1], goal)
+        plans, allowed = [], []
+        for g in range(len(self.subgoal_masks)):
+            if unfinished[:, g].any():
+                plans.append(self._plan_level(prefix, goal, cfg.planning_goal_indices, self.subgoal_masks[g], level=0))
+                allowed.append(unfinished[:, g])
+        done = ~unfinished.any(dim=1)
+        if done.any():
+            plans.append(self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0))
+            allowed.append(done)
+        best = torch.stack([p.energies.flatten(1).amin(dim=1) for p in plans], dim=1)  # (B, options)
+        best = best.masked_fill(~torch.stack(allowed, dim=1), float("inf"))
+        pick = best.argmin(dim=1)
+        rows = torch.arange(len(pick), device=pick.device)
+        groups = [g for g in range(len(self.subgoal_masks)) if unfinished[:, g].any()] + ([-1] if done.any() else [])
+        return Plan(
+            trajectory=torch.stack([p.trajectory for p in plans], dim=1)[rows, pick],
+            energies=torch.stack([p.energies for p in plans], dim=1)[rows, pick],
+            goal_indices=plans[0].goal_indices,
+            chosen_goal_index=torch.stack([p.chosen_goal_index for p in plans], dim=1)[rows, pick],
+            subgoal=torch.as_tensor(groups, device=pick.device)[pick],
+        )
+
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
         """Eq. 13 from any step after the plan: head for the next planned token, j steps away."""
         cfg = self.config
@@ -365,6 +431,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                     "goal_indices": self._plan.goal_indices.cpu(),
                     "chosen_goal_index": self._plan.chosen_goal_index.cpu(),
                     **self._coarse_log(self._plan),
+                    **({} if self._plan.subgoal is None else {"subgoal": self._plan.subgoal.cpu()}),
                 }
             )
         action = self._act(state, self._plan, self._steps_since_plan)

@@ -25,6 +25,8 @@ class Plan:
     # coarse-to-fine planning (NEaRConfig.coarse_stride): the coarse plan, and which rows head for its waypoint
     coarse: Plan | None = None
     via_waypoint: Tensor | None = None  # (B,) bool
+    # object subgoals (NEaRConfig.object_subgoals): the object group each row's plan clamps (-1: every goal dim)
+    subgoal: Tensor | None = None
 
 
 def plan(
