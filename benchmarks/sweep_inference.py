@@ -32,6 +32,16 @@ def parse_setting(text: str) -> tuple[str, tuple[str, ...]]:
     return label.strip(), tuple(flags.split())
 
 
+def trained_env_task(ckpt: Path) -> str:
+    """The OGBench task a checkpoint was trained for (its train_config.json), cube-single's without one."""
+    train_config = ckpt / "train_config.json"
+    if train_config.exists():
+        task = (json.loads(train_config.read_text()).get("env") or {}).get("task")
+        if task:
+            return task
+    return "cube-single-v0"
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy_paths", nargs="+", required=True, help="checkpoint folders (…/pretrained_model)")
@@ -39,6 +49,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--n_episodes", type=int, default=10, help="per task")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="benchmarks/results/sweep")
+    p.add_argument("--env_task", default=None, help="OGBench task; default: the checkpoint's train_config.json env.task")
+    p.add_argument("--eval_batch_size", type=int, default=1, help="envs lerobot-eval steps together")
     args = p.parse_args(argv)
     settings = [parse_setting(s) for s in args.settings]
     missing = [c for c in args.policy_paths if not (Path(c) / "config.json").exists()]
@@ -50,8 +62,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for i, ckpt in enumerate(args.policy_paths):
         for label, flags in settings:
             name = f"ckpt{i}_" + "".join(c if c.isalnum() else "_" for c in label)
-            res = evaluate(Path(ckpt), out / name, args.n_episodes, args.device, env, flags)
-            rows.append({"policy_path": ckpt, "setting": label, "flags": list(flags), "episodes_per_task": args.n_episodes, **res})
+            task = args.env_task or trained_env_task(Path(ckpt))
+            res = evaluate(Path(ckpt), out / name, args.n_episodes, args.device, env, flags, task, args.eval_batch_size)
+            rows.append({"policy_path": ckpt, "setting": label, "flags": list(flags), "episodes_per_task": args.n_episodes,
+                         "env_task": task, **res})  # fmt: skip
             print(f"{ckpt} {label}: {res['overall']:.0f} %", flush=True)
     lines = [
         f"Inference sweep, {args.n_episodes} episodes per task × 5 tasks, success in %.", "",
