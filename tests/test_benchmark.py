@@ -335,3 +335,12 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     assert scheduler["last_epoch"] == record["steps"]
     assert scheduler["_last_lr"][0] == pytest.approx(NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3)
     assert int(NEaRPolicy.from_pretrained(run.last_checkpoint).ema_updates) == record["steps"]
+
+
+def test_the_inference_sweep_evaluates_on_the_env_a_checkpoint_was_trained_for(tmp_path):
+    from benchmarks.sweep_inference import trained_env_task
+
+    (tmp_path / "train_config.json").write_text(json.dumps({"env": {"type": "ogbench", "task": "scene-play-v0"}}))
+    assert trained_env_task(tmp_path) == "scene-play-v0"
+    (tmp_path / "train_config.json").unlink()  # a checkpoint saved outside lerobot-train: cube-single, as before
+    assert trained_env_task(tmp_path) == "cube-single-v0"
