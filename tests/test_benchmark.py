@@ -246,11 +246,13 @@ def _train_in_a_child(root, run_dir, steps, env):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
 
 
-def _kill_when(proc, ready, timeout=240):
+def _kill_when(proc, ready, timeout=600):
     import os
     import signal
     import time
 
+    # the deadline only catches a run that never gets there: generous, since the child shares the cores with
+    # whatever else the machine runs (240 s was too short beside two benchmark runs)
     deadline = time.time() + timeout
     while not ready():
         assert proc.poll() is None, f"the run ended before it could be interrupted:\n{proc.stdout.read()[-2000:]}"

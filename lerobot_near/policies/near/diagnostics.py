@@ -113,6 +113,8 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
                                 "goal_indices": e["goal_indices"].tolist(),
                                 "energies": e["energies"][0].tolist(),  # (C, N)
                                 "chosen_goal_index": int(e["chosen_goal_index"][0]),
+                                # object subgoals: the group the plan clamped (-1: every goal dim)
+                                **({"subgoal": int(e["subgoal"][0])} if "subgoal" in e else {}),
                             }
                             for e in policy.plan_log
                         ],
