@@ -183,3 +183,24 @@ def test_subgoal_dims_outside_the_goal_are_rejected_naming_both():
     cfg = _features(tiny_config(**{**SUBGOALS, "subgoal_dims": [[0, 1, 2], [22, 23]]}))
     with pytest.raises(ConfigError, match=r"dims \[22, 23\] are not"):
         cfg.validate_features()
+
+
+@pytest.mark.parametrize("commit", [True, False])
+def test_a_committed_policy_keeps_planning_for_its_unfinished_object(subgoal_trained, monkeypatch, commit):
+    policy = subgoal_trained
+    monkeypatch.setattr(policy.config, "subgoal_commit", commit)
+    state, goal = _state_and_goal(policy, [[False, False]] * 3, seed=4)
+    obs = {"observation.state": state, "observation.goal": goal}
+    policy.reset()
+    policy.select_action(obs)
+    forced = torch.ones(3, dtype=torch.long)  # pretend the previous plan chose object 1 on every row
+    policy._plan.subgoal = forced
+    calls, original = [], policy._plan_level
+    monkeypatch.setattr(policy, "_plan_level", lambda *a, **k: calls.append(1) or original(*a, **k))
+    for _ in range(policy.config.n_action_steps):
+        policy.select_action(obs)  # the last of these replans
+    assert len(policy.plan_log) == 2
+    if commit:  # one plan, for the object each row was on
+        assert len(calls) == 1 and torch.equal(policy.plan_log[-1]["subgoal"], forced)
+    else:  # both objects planned and compared again
+        assert len(calls) == 2

@@ -149,6 +149,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     object_subgoals: bool = False
     # Share of training windows whose goal clamps one random object group instead of every goal dim.
     subgoal_prob: float = 0.5
+    # Keep planning for the previous plan's object while it is unfinished, instead of choosing again every call.
+    subgoal_commit: bool = False
     # Each object group's dims and success radius (observation units): resolved from goal_groups and the dataset's
     # dim names when lerobot-train builds the policy (lerobot_near.envs.layout), so the saved config holds them.
     subgoal_dims: list[list[int]] | None = None

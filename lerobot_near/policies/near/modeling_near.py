@@ -301,7 +301,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             if cfg.coarse_stride:
                 return self._coarse_to_fine_plan(prefix, goal, goal_dims)
             if cfg.object_subgoals:
-                return self._subgoal_plan(prefix, goal, goal_dims)
+                return self._subgoal_plan(prefix, goal, goal_dims, previous)
             if cfg.warm_start_alpha is not None and previous is not None:
                 init, goal_indices = self._warm_start(previous)
                 return self._plan_level(prefix, goal, goal_indices, goal_dims, level=0, init=init)
@@ -377,12 +377,17 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         distance = (gap[:, None, :] * self.subgoal_masks).sum(dim=-1).sqrt()
         return distance > self.subgoal_radii
 
-    def _subgoal_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None) -> Plan:
+    def _subgoal_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None, previous: Plan | None) -> Plan:
         """Eq. 12 over goal indices x the object groups not yet at their goal: one plan per group clamps only
         that group's goal; each row takes its lowest-energy plan among its unfinished groups (all goal dims
-        when none is left)."""
+        when none is left). With ``subgoal_commit`` a row whose previous object is unfinished plans for it alone."""
         cfg = self.config
         unfinished = self.unfinished_groups(prefix[:, -1], goal)
+        if cfg.subgoal_commit and previous is not None and previous.subgoal is not None:
+            last = previous.subgoal.clamp(min=0)[:, None]
+            keep = (previous.subgoal >= 0) & unfinished.gather(1, last)[:, 0]
+            only = torch.zeros_like(unfinished).scatter_(1, last, True)
+            unfinished = torch.where(keep[:, None], only, unfinished)
         plans, allowed = [], []
         for g in range(len(self.subgoal_masks)):
             if unfinished[:, g].any():
