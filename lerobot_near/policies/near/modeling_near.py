@@ -388,26 +388,23 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             keep = (previous.subgoal >= 0) & unfinished.gather(1, last)[:, 0]
             only = torch.zeros_like(unfinished).scatter_(1, last, True)
             unfinished = torch.where(keep[:, None], only, unfinished)
-        plans, allowed = [], []
-        for g in range(len(self.subgoal_masks)):
-            if unfinished[:, g].any():
-                plans.append(self._plan_level(prefix, goal, cfg.planning_goal_indices, self.subgoal_masks[g], level=0))
-                allowed.append(unfinished[:, g])
+        # one option per object some row still has to move, and the whole goal for the rows that are done
         done = ~unfinished.any(dim=1)
+        options = [(g, self.subgoal_masks[g], unfinished[:, g]) for g in unfinished.any(dim=0).nonzero()[:, 0].tolist()]
         if done.any():
-            plans.append(self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0))
-            allowed.append(done)
+            options.append((-1, goal_dims, done))
+        plans = [self._plan_level(prefix, goal, cfg.planning_goal_indices, dims, level=0) for _, dims, _ in options]
         best = torch.stack([p.energies.flatten(1).amin(dim=1) for p in plans], dim=1)  # (B, options)
-        best = best.masked_fill(~torch.stack(allowed, dim=1), float("inf"))
+        best = best.masked_fill(~torch.stack([allowed for _, _, allowed in options], dim=1), float("inf"))
         pick = best.argmin(dim=1)
         rows = torch.arange(len(pick), device=pick.device)
-        groups = [g for g in range(len(self.subgoal_masks)) if unfinished[:, g].any()] + ([-1] if done.any() else [])
+        groups = torch.as_tensor([g for g, _, _ in options], device=pick.device)
         return Plan(
             trajectory=torch.stack([p.trajectory for p in plans], dim=1)[rows, pick],
             energies=torch.stack([p.energies for p in plans], dim=1)[rows, pick],
             goal_indices=plans[0].goal_indices,
             chosen_goal_index=torch.stack([p.chosen_goal_index for p in plans], dim=1)[rows, pick],
-            subgoal=torch.as_tensor(groups, device=pick.device)[pick],
+            subgoal=groups[pick],
         )
 
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
