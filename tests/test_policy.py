@@ -62,6 +62,40 @@ def test_training_loss_falls(trained):
     assert last < 0.6 * first, (first, last)
 
 
+def test_train_refine_warmup_trains_with_one_step_then_T_and_a_checkpoint_keeps_the_count(tiny_dataset, tmp_path):
+    """--policy.train_refine_warmup_steps=1: step 0 computes exactly the T = 1 loss, step 1 the T = 2 loss."""
+    ds, _ = tiny_dataset
+    torch.manual_seed(0)
+    policy, pre, _ = make_tiny_policy(ds, num_train_refine_steps=2, train_refine_warmup_steps=1)
+    weights = policy.state_dict()
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=16))))
+
+    def loss_of(p):
+        torch.manual_seed(1)
+        loss, logs = p.train().forward(batch)
+        return loss, logs
+
+    references = {}
+    for t in (1, 2):
+        ref, *_ = make_tiny_policy(ds, num_train_refine_steps=t)
+        ref.load_state_dict(weights, strict=False)
+        references[t] = loss_of(ref)[0]
+    assert not torch.allclose(references[1], references[2])  # T changes the loss at all
+    loss, logs = loss_of(policy)
+    assert logs["refine_steps"] == 1
+    torch.testing.assert_close(loss, references[1], rtol=0, atol=0)
+    policy.update()  # what lerobot-train calls after the optimizer step
+    loss, logs = loss_of(policy)
+    assert logs["refine_steps"] == 2
+    torch.testing.assert_close(loss, references[2], rtol=0, atol=0)
+
+    policy.save_pretrained(tmp_path / "ckpt")  # resume reloads this: the schedule goes on where it was
+    reloaded = NEaRPolicy.from_pretrained(tmp_path / "ckpt")
+    assert int(reloaded.optimizer_updates) == 1 and reloaded.train_refine_steps == 2
+    with pytest.raises(ConfigError, match="train_refine_warmup_steps must be >= 0"):
+        tiny_config(train_refine_warmup_steps=-1)
+
+
 def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained, held_out_episodes, tiny_dataset):
     policy, *_ = trained
     ds, _ = tiny_dataset

@@ -27,6 +27,9 @@ Departures from the paper's description (measured effects: README "Departures", 
   goal. Training draws ``coarse_batch_fraction`` of each batch as coarse windows and fixes every dim of the
   goal on ``waypoint_goal_prob`` of the fine ones. Still NEaR at both levels: one scalar energy, refinement
   under boundary constraints, the minimum-energy choice among goal indices, inverse dynamics on the fine plan.
+* ``train_refine_warmup_steps`` (off by default, for short budgets): the first optimizer steps train with
+  T = 1 refinement step, the rest with ``num_train_refine_steps``; the objective is Eq. 6 at every step, only
+  its number of refinement terms changes.
 * ``warm_start_alpha`` (off by default, for planning speed): after an episode's first plan, a replanning call
   starts from the previous plan moved on by the tokens elapsed since, corrupted as in training (Eq. 3 with
   alpha = ``warm_start_alpha``) rather than from pure noise (Eq. 9), and refines only the goal indices
@@ -96,6 +99,10 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # --- Refinement (Eq. 4-6, 11) ---------------------------------------------------------------------
     # T gradient steps per training sample; 2 is the EBT default and the cost grows linearly with it.
     num_train_refine_steps: int = 2
+    # Optimizer steps trained with T = 1 before num_train_refine_steps applies (0: none). T = 1 costs half the
+    # step and learns faster early; T = 2 ends higher (benchmarks/reports/cpu-1h/ablations.md). The policy counts
+    # its own optimizer steps in a checkpointed buffer, so a resumed run keeps its place in the schedule.
+    train_refine_warmup_steps: int = 0
     # T at inference; sweep it at eval time (cheap) with --policy.num_inference_refine_steps.
     num_inference_refine_steps: int = 2
     # eta. With the autoencoder energy, grad E ~ (x - f(x)) at init, so eta = 1 is one denoiser step.
@@ -218,6 +225,11 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"dim_model={self.dim_model} must be divisible by n_heads={self.n_heads}.")
         if self.num_train_refine_steps < 1 or self.num_inference_refine_steps < 1:
             raise ConfigError("num_train_refine_steps and num_inference_refine_steps must be >= 1.")
+        if self.train_refine_warmup_steps < 0:
+            raise ConfigError(
+                f"train_refine_warmup_steps must be >= 0 (0: T = num_train_refine_steps from the first step), "
+                f"got {self.train_refine_warmup_steps}."
+            )
         if not 1 <= self.n_action_steps:
             raise ConfigError(f"n_action_steps must be >= 1, got {self.n_action_steps}.")
         if not 0.0 <= self.pure_noise_prob <= 1.0:

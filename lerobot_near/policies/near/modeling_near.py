@@ -86,6 +86,9 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                 {"energy": copy.deepcopy(self.energy), "inverse_dynamics": copy.deepcopy(self.inverse_dynamics)}
             ).requires_grad_(False)
             self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+        if config.train_refine_warmup_steps:
+            # Optimizer steps taken so far, for the T schedule; a buffer so a checkpoint (and resume) carries it.
+            self.register_buffer("optimizer_updates", torch.zeros((), dtype=torch.long))
         # Training data: a plain attribute, not a buffer, so checkpoints stay small and DDP never
         # broadcasts it. Only built when LeRobot hands over the dataset (lerobot-train).
         self.memory: StateMemory | None = None
@@ -146,7 +149,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
 
     @torch.no_grad()
     def update(self):
-        """After every optimizer step (lerobot-train calls it): move the EMA weights toward the live ones."""
+        """After every optimizer step (lerobot-train calls it): count the step for the T schedule, and move the
+        EMA weights toward the live ones."""
+        if self.config.train_refine_warmup_steps:
+            self.optimizer_updates += 1
         if not self.config.use_ema:
             return
         n = self.ema_updates.item()
@@ -154,6 +160,14 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         for live, name in ((self.energy, "energy"), (self.inverse_dynamics, "inverse_dynamics")):
             torch._foreach_lerp_(list(self.ema[name].parameters()), list(live.parameters()), 1 - decay)
         self.ema_updates += 1
+
+    @property
+    def train_refine_steps(self) -> int:
+        """T for the next training step: 1 during ``train_refine_warmup_steps``, then ``num_train_refine_steps``."""
+        cfg = self.config
+        if cfg.train_refine_warmup_steps and self.optimizer_updates.item() < cfg.train_refine_warmup_steps:
+            return 1
+        return cfg.num_train_refine_steps
 
     def _acting_modules(self) -> tuple[TrajectoryEnergy, InverseDynamics]:
         """The EMA weights when there are any, else the live ones."""
@@ -197,9 +211,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         start = torch.where(free, noisy, target)
 
         # Eq. 4-6: T refinement steps, Smooth L1 on the free elements after every step, summed over steps.
+        n_refine = self.train_refine_steps if self.training else cfg.num_train_refine_steps
         steps = refine(
             self.energy, start, target, free, token_types, self.step_size,
-            cfg.num_train_refine_steps, create_graph=self.training, energy_grad=cfg.energy_grad,
+            n_refine, create_graph=self.training, energy_grad=cfg.energy_grad,
         )  # fmt: skip
         weight = free.to(state.dtype)
         n_free = weight.sum(dim=(1, 2))
@@ -224,6 +239,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             "energy": steps[0].energy.mean().item(),
             "energy_grad_norm": steps[0].grad_norm.mean().item(),
             "step_size": self.step_size.item(),
+            "refine_steps": n_refine,
         }
         return (loss.mean() if reduction == "mean" else loss), logs
 
