@@ -335,3 +335,29 @@ def test_eval_env_matches_ogbench_evaluation_loop(env, monkeypatch):
     theirs = _ogbench_episode(raw, task_id=2, seed=3, actions=actions)
     ours = _our_episode(env, task_id=2, seed=3, actions=actions)
     assert theirs[:2] == ours[:2] == (7, True)
+
+
+def test_window_reach_counts_moves_in_radii_and_each_tasks_objects(tmp_path):
+    """benchmarks.window_reach: a cube moved 1 obs unit (0.1 m) is 2.5 success radii away, windows stay inside
+    episodes, and OGBench's cube-double tasks move one cube (task 1) or both (tasks 2-5)."""
+    from benchmarks.window_reach import report, task_moves, window_moves
+    from lerobot_near.envs.layout import goal_object_groups
+
+    spec = describe("cube-double-v0")
+    groups = goal_object_groups(spec.state_names, ["objects"])
+    (_, cube0), (_, cube1) = groups
+    obs = np.zeros((40, spec.obs_dim), np.float32)
+    obs[10:20, cube0[0]] = 1.0  # episode 0 (frames 0-19): cube 0 moves 1 unit in x at frame 10
+    obs[20:, cube1[1]] = 5.0  # episode 1 starts with cube 1 elsewhere: no window may span the two
+    terminals = np.zeros(40, bool)
+    terminals[[19, 39]] = True
+    m = window_moves(obs, terminals, span=12, groups=groups, every=1)
+    assert m.shape == (2 * (20 - 12), 2)
+    np.testing.assert_allclose(m[:8, 0], 2.5)  # every window of episode 0 crosses frame 10
+    assert not m[:, 1].any() and not m[8:].any()
+
+    tasks = task_moves("cube-double-v0", groups)
+    assert [int((move > 1).sum()) for _, move in tasks] == [1, 2, 2, 2, 2]
+    np.savez(tmp_path / "d.npz", observations=obs, terminals=terminals)
+    text = report(tmp_path / "d.npz", "cube-double-v0", spans=[12], every=1)
+    assert "| 12 | 50.0 | 0.0 |" in text  # half the windows (episode 0's) change one cube, none both
