@@ -361,3 +361,30 @@ def test_window_reach_counts_moves_in_radii_and_each_tasks_objects(tmp_path):
     np.savez(tmp_path / "d.npz", observations=obs, terminals=terminals)
     text = report(tmp_path / "d.npz", "cube-double-v0", spans=[12], every=1)
     assert "| 12 | 50.0 | 0.0 |" in text  # half the windows (episode 0's) change one cube, none both
+
+
+def test_diagnose_records_when_each_object_reached_its_goal():
+    """lerobot-near-diagnose's per-object progress: a failed two-cube episode says which cube got there, when,
+    and whether it stayed (OGBench's radius: 0.04 m = 0.4 obs units)."""
+    from lerobot.utils.constants import OBS_STATE
+
+    from lerobot_near.core.constants import OBS_GOAL
+    from lerobot_near.envs.layout import goal_object_groups
+    from lerobot_near.policies.near.diagnostics import object_progress
+
+    spec = describe("cube-double-v0")
+    groups = goal_object_groups(spec.state_names, ["objects"])
+    (_, cube0), (_, cube1) = groups
+    state = torch.zeros(1, 8, spec.obs_dim)
+    goal = torch.zeros(1, 8, spec.obs_dim)
+    goal[..., cube0[0]] = 1.0
+    goal[..., cube1[1]] = 1.0
+    state[0, 3:5, cube0[0]] = 0.7  # cube 0 within 0.3 < 0.4 of its goal at steps 3-4, then back where it was
+    state[0, 4:, cube1[1]] = 0.65  # cube 1 within 0.35 from step 4 on
+    progress = object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)
+    assert progress == [
+        {"group": "cube_0_pos", "first_at_goal": 3, "at_goal_at_end": False},
+        {"group": "cube_1_pos", "first_at_goal": 4, "at_goal_at_end": True},
+    ]
+    state[0, :, cube1[1]] = 0.5  # 0.5 > 0.4: never counted
+    assert object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)[1]["first_at_goal"] is None

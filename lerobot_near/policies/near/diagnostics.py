@@ -5,7 +5,10 @@
 
 Episodes run through LeRobot's own ``rollout`` (the loop lerobot-eval uses) on the ``ogbench`` env; for each
 episode it keeps the success, the length and the policy's plan log (energy of every candidate t_g and noise
-draw, and the chosen t_g, at every replanning call). It writes ``episodes.json`` and:
+draw, and the chosen t_g, at every replanning call) and, per object group of the goal (each cube, button, the
+drawer, the window), the first step it was within OGBench's success radius of the goal and whether it still was
+at the end, so a failed multi-object episode shows which part of the task was done. It writes ``episodes.json``
+and:
 - ``fig3_success_length_cdf.png``: empirical CDF of successful episode lengths (several runs overlaid by
   ``plot_success_length_cdf``, e.g. play- vs noisy-trained);
 - ``fig4_energy_over_goal_index.png``: energy over candidate t_g at a few replanning calls, mean and std over
@@ -21,11 +24,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from lerobot.utils.constants import OBS_STATE
 
 from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.errors import ConfigError
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.datasets.cli import run_cli
+from lerobot_near.envs.layout import goal_object_groups, success_radius
+from lerobot_near.envs.ogbench import describe
 
 EPISODES_FILE = "episodes.json"
 HELD_OUT_FILE = "held_out.json"
@@ -91,6 +98,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
         return {"policy_path": str(cfg.policy_path), "held_out": held_out, "episodes": []}
     env_cfg = OGBenchEnvConfig(task=cfg.task, task_ids=cfg.task_ids, render_goal=False, video=False)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)
+    groups = goal_object_groups(describe(cfg.task).state_names, ["objects"])
     episodes = []
     for suite, tasks in env_cfg.create_envs(n_envs=1, use_async_envs=False).items():
         for task_id, env in tasks.items():
@@ -98,7 +106,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
                 seed = cfg.seed + i
                 set_seed(seed)
                 with torch.no_grad():
-                    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed])
+                    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed], return_observations=True)
                 done = out["done"][0]
                 episodes.append(
                     {
@@ -118,6 +126,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
                             }
                             for e in policy.plan_log
                         ],
+                        "objects": object_progress(out["observation"], groups),
                     }
                 )
             env.close()
@@ -135,6 +144,23 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     plot_energy_over_goal_index(result, out_dir / "fig4_energy_over_goal_index.png", cfg.n_plotted)
     plot_chosen_goal_index(result, out_dir / "fig5_chosen_goal_index.png", cfg.n_plotted)
     return result
+
+
+def object_progress(observations: dict, groups: list[tuple[str, list[int]]]) -> list[dict]:
+    """Per object group of one rollout (``rollout(..., return_observations=True)``'s raw states and goals, batch of
+    one): the first step it was within its success radius of the goal (None: never) and whether it was at the end."""
+    state, goal = observations[OBS_STATE][0], observations[OBS_GOAL][0]
+    progress = []
+    for name, dims in groups:
+        within = (state[:, dims] - goal[:, dims]).norm(dim=1) <= success_radius(name)
+        progress.append(
+            {
+                "group": name,
+                "first_at_goal": int(within.float().argmax()) if within.any() else None,
+                "at_goal_at_end": bool(within[-1]),
+            }
+        )
+    return progress
 
 
 def _pyplot():
