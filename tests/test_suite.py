@@ -383,8 +383,8 @@ def test_diagnose_records_when_each_object_reached_its_goal():
     state[0, 4:, cube1[1]] = 0.65  # cube 1 within 0.35 from step 4 on
     progress = object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)
     assert progress == [
-        {"group": "cube_0_pos", "first_at_goal": 3, "at_goal_at_end": False},
-        {"group": "cube_1_pos", "first_at_goal": 4, "at_goal_at_end": True},
+        {"group": "cube_0_pos", "first_at_goal": 3, "at_goal_at_end": False, "start_radii": 2.5, "closest_radii": 0.75},
+        {"group": "cube_1_pos", "first_at_goal": 4, "at_goal_at_end": True, "start_radii": 2.5, "closest_radii": 0.88},
     ]
     state[0, :, cube1[1]] = 0.5  # 0.5 > 0.4: never counted
     assert object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)[1]["first_at_goal"] is None

@@ -30,6 +30,10 @@ Departures from the paper's description (measured effects: README "Departures", 
 * ``train_refine_warmup_steps`` (off by default, for short budgets): the first optimizer steps train with
   T = 1 refinement step, the rest with ``num_train_refine_steps``; the objective is Eq. 6 at every step, only
   its number of refinement terms changes.
+* ``far_goal_prob`` (off by default; the suite's multi-step tasks): on a share of the training windows the goal
+  token's fixed dims hold a state from further ahead than the token (up to ``far_goal_max_offset`` env steps)
+  while the free tokens keep the data's own path, so a goal beyond the window asks for progress toward it rather
+  than for a window never seen in training. Inference is unchanged.
 * ``warm_start_alpha`` (off by default, for planning speed): after an episode's first plan, a replanning call
   starts from the previous plan moved on by the tokens elapsed since, corrupted as in training (Eq. 3 with
   alpha = ``warm_start_alpha``) rather than from pure noise (Eq. 9), and refines only the goal indices
@@ -95,6 +99,12 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Share of samples corrupted with alpha = 0 (pure noise), the condition inference starts from (Eq. 9);
     # the logit-normal alone puts ~1 % of its mass below alpha = 0.1.
     pure_noise_prob: float = 0.25
+    # Far goals (a departure, off by default; the suite's multi-step tasks): on this share of the training windows
+    # the goal token's fixed dims hold the state of a frame further ahead than the token (up to
+    # far_goal_max_offset env steps from the current state), while the free tokens stay the data's own path. An
+    # evaluation goal beyond the window then looks like one seen in training, whose plan makes progress toward it.
+    far_goal_prob: float = 0.0
+    far_goal_max_offset: int = 400
 
     # --- Refinement (Eq. 4-6, 11) ---------------------------------------------------------------------
     # T gradient steps per training sample; 2 is the EBT default and the cost grows linearly with it.
@@ -266,6 +276,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             self._check_warm_start()
         if self.object_subgoals:
             self._check_subgoals()
+        if self.far_goal_prob:
+            self._check_far_goals()
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
                 f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
@@ -275,6 +287,21 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}.")
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}.")
+
+    def _check_far_goals(self) -> None:
+        if not 0.0 < self.far_goal_prob <= 1.0:
+            raise ConfigError(f"far_goal_prob must be in [0, 1] (0: off), got {self.far_goal_prob}.")
+        span = self.token_offsets[-1]
+        if self.far_goal_max_offset <= span:
+            raise ConfigError(
+                f"far_goal_max_offset={self.far_goal_max_offset} must be beyond the window's last token ({span} env "
+                "steps ahead), or the far goals are not far: raise it or set far_goal_prob=0."
+            )
+        if self.coarse_stride is not None or self.object_subgoals:
+            raise ConfigError(
+                "far_goal_prob is not combined with coarse_stride or object_subgoals (each was measured alone): "
+                "turn one of them off."
+            )
 
     def _check_coarse_level(self) -> None:
         if self.prefix_length != 1:

@@ -148,16 +148,20 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
 
 def object_progress(observations: dict, groups: list[tuple[str, list[int]]]) -> list[dict]:
     """Per object group of one rollout (``rollout(..., return_observations=True)``'s raw states and goals, batch of
-    one): the first step it was within its success radius of the goal (None: never) and whether it was at the end."""
+    one): the first step it was within its success radius of the goal (None: never), whether it was at the end, and
+    its distance from the goal at the start and at its closest, in radii."""
     state, goal = observations[OBS_STATE][0], observations[OBS_GOAL][0]
     progress = []
     for name, dims in groups:
-        within = (state[:, dims] - goal[:, dims]).norm(dim=1) <= success_radius(name)
+        distance = (state[:, dims] - goal[:, dims]).norm(dim=1) / success_radius(name)
+        within = distance <= 1
         progress.append(
             {
                 "group": name,
                 "first_at_goal": int(within.float().argmax()) if within.any() else None,
                 "at_goal_at_end": bool(within[-1]),
+                "start_radii": round(float(distance[0]), 2),
+                "closest_radii": round(float(distance.min()), 2),
             }
         )
     return progress

@@ -202,6 +202,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         lo, hi = cfg.goal_index_bounds
         goal_index = torch.randint(lo, hi + 1, (b,), device=device)
         free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, goal_dims, level)
+        if cfg.far_goal_prob:
+            target = self._with_far_goals(memory, index, target, goal_index, free)
 
         # Eq. 3: corrupt the free states, alpha ~ logit-normal, with a share of pure noise (alpha = 0).
         alpha = torch.sigmoid(cfg.alpha_logit_mean + cfg.alpha_logit_std * torch.randn(b, device=device))
@@ -242,6 +244,19 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             "refine_steps": n_refine,
         }
         return (loss.mean() if reduction == "mean" else loss), logs
+
+    def _with_far_goals(self, memory: StateMemory, index: Tensor, target: Tensor, goal_index: Tensor, free: Tensor):
+        """``far_goal_prob`` of the rows get, on the goal token's fixed dims, the state of a frame drawn uniformly
+        between the token's own offset (exclusive) and ``far_goal_max_offset`` ahead (clamped to the episode)."""
+        cfg, b = self.config, index.shape[0]
+        rows = torch.arange(b, device=index.device)
+        near = self.token_offsets[goal_index]
+        ahead = near + 1 + (torch.rand(b, device=index.device) * (cfg.far_goal_max_offset - near)).long()
+        far_state = memory.gather(index, ahead[:, None])[:, 0]
+        far = (torch.rand(b, device=index.device) < cfg.far_goal_prob)[:, None] & ~free[rows, goal_index]
+        target = target.clone()
+        target[rows, goal_index] = torch.where(far, far_state, target[rows, goal_index])
+        return target
 
     def _training_windows(self, memory: StateMemory, index: Tensor):
         """Per sample: its planning level, the frame its window starts at, the window's token offsets and the
