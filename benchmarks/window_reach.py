@@ -22,15 +22,10 @@ import numpy as np
 
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.datasets.npz_format import episode_bounds
-from lerobot_near.envs.layout import goal_object_groups, success_radius
+from lerobot_near.envs.layout import distances_in_radii as moves
+from lerobot_near.envs.layout import goal_object_groups
 from lerobot_near.envs.names import resolve_task
 from lerobot_near.envs.ogbench import describe, make_ogbench
-
-
-def moves(a: np.ndarray, b: np.ndarray, groups: list[tuple[str, list[int]]]) -> np.ndarray:
-    """(N, G): how far each object group is from ``a`` (N, D) to ``b`` (N, D), in units of its success radius
-    (> 1: OGBench would not count it as at ``b``)."""
-    return np.stack([np.linalg.norm(a[:, d] - b[:, d], axis=1) / success_radius(g) for g, d in groups], axis=1)
 
 
 def window_moves(observations: np.ndarray, terminals: np.ndarray, span: int, groups, every: int) -> np.ndarray:

@@ -16,6 +16,9 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
+import torch
+
 _UR5E_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 PROPRIO_NAMES: tuple[str, ...] = (
     *(f"joint_pos.{j}" for j in _UR5E_JOINTS),
@@ -112,6 +115,13 @@ def success_radius(group: str) -> float:
         if pattern.match(group):
             return radius
     raise KeyError(f"{group!r} is not a group OGBench's success tests read (cube, button state, drawer, window)")
+
+
+def distances_in_radii(a, b, groups: list[tuple[str, list[int]]]):
+    """(N, G): how far each object group of states ``a`` (N, D) is from ``b`` (N, D), in units of its success radius
+    (> 1: OGBench would not count it as at ``b``). numpy arrays or torch tensors."""
+    columns = [((a[:, d] - b[:, d]) ** 2).sum(1) ** 0.5 / success_radius(g) for g, d in groups]
+    return np.stack(columns, axis=1) if isinstance(a, np.ndarray) else torch.stack(columns, dim=1)
 
 
 def goal_object_groups(

@@ -31,7 +31,7 @@ from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.errors import ConfigError
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.datasets.cli import run_cli
-from lerobot_near.envs.layout import goal_object_groups, success_radius
+from lerobot_near.envs.layout import distances_in_radii, goal_object_groups
 from lerobot_near.envs.ogbench import describe
 
 EPISODES_FILE = "episodes.json"
@@ -152,8 +152,7 @@ def object_progress(observations: dict, groups: list[tuple[str, list[int]]]) -> 
     its distance from the goal at the start and at its closest, in radii."""
     state, goal = observations[OBS_STATE][0], observations[OBS_GOAL][0]
     progress = []
-    for name, dims in groups:
-        distance = (state[:, dims] - goal[:, dims]).norm(dim=1) / success_radius(name)
+    for (name, _), distance in zip(groups, distances_in_radii(state, goal, groups).T, strict=True):
         within = distance <= 1
         progress.append(
             {

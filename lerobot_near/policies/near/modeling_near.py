@@ -254,7 +254,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         ahead = near + 1 + (torch.rand(b, device=index.device) * (cfg.far_goal_max_offset - near)).long()
         far_state = memory.gather(index, ahead[:, None])[:, 0]
         far = (torch.rand(b, device=index.device) < cfg.far_goal_prob)[:, None] & ~free[rows, goal_index]
-        target = target.clone()
         target[rows, goal_index] = torch.where(far, far_state, target[rows, goal_index])
         return target
 
