@@ -38,13 +38,13 @@ def window_moves(observations: np.ndarray, terminals: np.ndarray, span: int, gro
 
 
 def task_moves(env_id: str, groups) -> list[tuple[str, np.ndarray]]:
-    """(task name, (G,) moves from its start state to its goal) for the env's five tasks."""
+    """(task name, (G,) moves from its start state to its goal) for the env's five tasks (reset with seed 0)."""
     spec = describe(env_id)
     env = make_ogbench(resolve_task(env_id))
     try:
         rows = []
         for task_id, name in enumerate(spec.task_names, start=1):
-            ob, info = env.reset(options={"task_id": task_id})
+            ob, info = env.reset(seed=0, options={"task_id": task_id})  # OGBench jitters a task's start: seeded
             rows.append((name, moves(np.asarray(ob)[None], np.asarray(info["goal"])[None], groups)[0]))
         return rows
     finally:
