@@ -370,6 +370,27 @@ def test_ema_update_moves_toward_live_weights_and_is_used_for_acting(tiny_datase
     assert not optimised & {id(p) for p in policy.ema.parameters()}
 
 
+def test_an_ema_checkpoint_acts_with_its_live_weights_when_asked(tiny_dataset, tmp_path):
+    """``--policy.act_with_ema=false`` on a saved EMA checkpoint, as lerobot-eval passes it: the live weights act."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    ds, _ = tiny_dataset
+    policy, *_ = make_tiny_policy(ds)
+    policy.update()
+    with torch.no_grad():
+        for p in policy.energy.parameters():
+            p.add_(1.0)  # the live weights move on, the average stays behind
+    policy.save_pretrained(tmp_path)
+    live = [p.clone() for p in policy.energy.parameters()]
+    for act_with_ema, expected in ((True, policy.ema["energy"]), (False, policy.energy)):
+        cfg = PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=[f"--act_with_ema={str(act_with_ema).lower()}"])
+        loaded = NEaRPolicy.from_pretrained(tmp_path, config=cfg)
+        acting = list(loaded._acting_modules()[0].parameters())
+        for got, want in zip(acting, expected.parameters(), strict=True):
+            torch.testing.assert_close(got, want)
+    assert not torch.allclose(live[0], list(policy.ema["energy"].parameters())[0])
+
+
 def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_dataset, tmp_path):
     """lerobot-near-diagnose --n_episodes=0 --val_dataset_root=...: training must raise both R^2.
 

@@ -189,6 +189,10 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     use_ema: bool = True
     # EMA decay, warmed up as min(decay, (1 + n) / (10 + n)) so brief runs are not dominated by the init.
     ema_decay: float = 0.999
+    # False: plan and act with the live weights, which an EMA checkpoint holds beside the average, so one run
+    # can be evaluated both ways (``lerobot-eval --policy.path=<ckpt> --policy.act_with_ema=false``): a short
+    # run's average lags its weights by about 1 / (1 - ema_decay) optimizer steps.
+    act_with_ema: bool = True
 
     # --- Normalization ----------------------------------------------------------------------------------
     # z-scored states match the variance-preserving corruption sqrt(a) s + sqrt(1 - a) eps.

@@ -170,8 +170,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         return cfg.num_train_refine_steps
 
     def _acting_modules(self) -> tuple[TrajectoryEnergy, InverseDynamics]:
-        """The EMA weights when there are any, else the live ones."""
-        if self.config.use_ema and self.ema_updates.item() > 0:
+        """The EMA weights when there are any (unless ``act_with_ema`` is off), else the live ones."""
+        if self.config.use_ema and self.config.act_with_ema and self.ema_updates.item() > 0:
             return self.ema["energy"], self.ema["inverse_dynamics"]
         return self.energy, self.inverse_dynamics
 
