@@ -190,8 +190,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # EMA decay, warmed up as min(decay, (1 + n) / (10 + n)) so brief runs are not dominated by the init.
     ema_decay: float = 0.999
     # False: plan and act with the live weights, which an EMA checkpoint holds beside the average, so one run
-    # can be evaluated both ways (``lerobot-eval --policy.path=<ckpt> --policy.act_with_ema=false``): a short
-    # run's average lags its weights by about 1 / (1 - ema_decay) optimizer steps.
+    # can be evaluated both ways (``lerobot-eval --policy.path=<ckpt> --policy.act_with_ema=false``), the EMA's
+    # measured effect: with the warm-up above, the average after n steps spans about the last n / 9 of them.
     act_with_ema: bool = True
 
     # --- Normalization ----------------------------------------------------------------------------------
