@@ -82,35 +82,74 @@ def _mean_r2(values: list[float | None]) -> str:
     return f"{np.mean(values):.2f}" if values else "–"
 
 
-def suite_table(by: dict) -> list[str]:
-    """NEaR (one row per recipe: the shipped config and each ``--tag`` variant) and GCIQL on the suite datasets,
-    beside OGBench's GCIQL and the strongest published number."""
+# Flags that change how fast a step runs, not what it computes (energy_grad: the same gradient, tested against
+# autograd to 1e-10 in float64), so runs that differ only in them are seeds of one recipe.
+SPEED_ONLY_FLAGS = ("--policy.energy_grad=",)
+
+
+def recipe(result: dict) -> tuple:
+    """What a run trained: its method, the flags that change the training (not the speed-only ones) and its
+    wall-clock; the ``--tag`` is only a name, and one recipe run on several machines is one row of seeds."""
+    flags = sorted(a for a in result.get("train_args") or [] if not a.startswith(SPEED_ONLY_FLAGS))
+    seconds = (result.get("calibration") or {}).get("train_seconds")
+    return result["method"], tuple(flags), seconds
+
+
+def machine_label(result: dict) -> str:
+    """'Xeon AMX', 'EPYC avx512_bf16', 'EPYC avx2': the CPU family and the best matmul path its flags allow."""
+    machine = result.get("machine") or {}
+    model, flags = machine.get("cpu_model", ""), set(machine.get("cpu_flags", []))
+    family = next((f for f in ("Xeon", "EPYC") if f in model), model.split(" ")[0] or "unknown CPU")
+    best = next((name for flag, name in (("amx_bf16", "AMX"), ("avx512_bf16", "avx512_bf16"), ("avx512f", "avx512"),
+                                         ("avx2", "avx2")) if flag in flags), "")  # fmt: skip
+    return f"{family} {best}".strip()
+
+
+def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
+    """NEaR (one row per recipe: the shipped config and each variant, its seeds pooled across tags and machines)
+    and GCIQL (the shipped config) on the suite datasets, beside OGBench's GCIQL and the strongest published
+    number. Each cell names its seeds' machines and how many episodes per task each was evaluated on."""
 
     def cell(runs: list[dict]) -> str:
         if not runs:
             return "–"
+        runs = sorted(runs, key=lambda r: r["seed"])
         minutes = [m for m in map(training_minutes, runs) if m]
-        about = [f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"] + ([f"{np.mean(minutes):.0f} min"] if minutes else [])
-        return f"**{_mean_std([r['final']['overall'] for r in runs])}** ({', '.join(about)})"
+        seeds = ", ".join(f"{r['final']['overall']:.0f} {machine_label(r)}" for r in runs)
+        episodes = sorted({r["final"].get("episodes_per_task") for r in runs} - {None})
+        about = [f"{len(runs)} seed{'s' if len(runs) > 1 else ''}: {seeds}"]
+        about += [f"{np.mean(minutes):.0f} min"] if minutes else []
+        about += [f"{'/'.join(map(str, episodes))} episodes per task"] if episodes else []
+        return f"**{_mean_std([r['final']['overall'] for r in runs])}** ({'; '.join(about)})"
+
+    def label(key: tuple, tags: set[str]) -> str:
+        _, flags, seconds = key
+        text = ", ".join(f"`{f}`" for f in flags) if flags else "shipped config"
+        if seconds and seconds != train_seconds:
+            text += f", {seconds / 60:.0f} min"
+        return text + f" (tags: {', '.join(repr(t) if t else 'none' for t in sorted(tags))})"
 
     rows = []
     for name in SUITE:
         found = [r for key, rs in by.items() if key[1] == name for r in rs if not r.get("implementation")]
         if not found:
             continue
-        gciql = cell([r for r in found if r["method"] == "gciql" and not r.get("tag")])
-        near_tags = sorted({r.get("tag", "") for r in found if r["method"] == "near"}) or [""]
+        gciql = cell([r for r in found if recipe(r)[:2] == ("gciql", ()) and recipe(r)[2] in (None, train_seconds)])
+        recipes: dict[tuple, list[dict]] = {}
+        for r in found:
+            if r["method"] == "near":
+                recipes.setdefault(recipe(r), []).append(r)
         ref = SUITE_REFERENCES[name]
-        for tag in near_tags:
-            near = cell([r for r in found if r["method"] == "near" and r.get("tag", "") == tag])
-            recipe = f"`--tag={tag}`" if tag else "shipped config"
-            rows.append(f"| {name} | {recipe} | {near} | {gciql} | {ref['gciql_ogbench']} | "
+        for key, runs in sorted(recipes.items(), key=lambda kv: (kv[0][1] != (), kv[0][1], -(kv[0][2] or 0))):
+            tags = {r.get("tag", "") for r in runs}
+            rows.append(f"| {name} | {label(key, tags)} | {cell(runs)} | {gciql} | {ref['gciql_ogbench']} | "
                         f"{ref['best']} ({ref['best_method']}) |")  # fmt: skip
     if not rows:
         return []
     return [
         "", "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a GPU, "
-        "8 seeds; ../shared/reference/ogbench-suite.md):", "",
+        "8 seeds; ../shared/reference/ogbench-suite.md). A recipe's seeds are pooled across machines (each seed's "
+        "success and CPU in brackets: the hour held 1.4-1.9× more steps on the AMX Xeon in bf16 than on the avx2 EPYC in fp32):", "",
         "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |",
         "|---|---|---|---|---|---|",
         *rows,
@@ -173,7 +212,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
             plan = [_mean_r2([x["plan_next_token_r2"].get(k) for x in h]) for k in ("effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims")]
             plan.append(_mean_r2([x.get("plan_waypoint_r2", {}).get("objects") for x in h]))
             lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
-    lines += suite_table(by)
+    lines += suite_table(by, budget.train_seconds)
     lines += ["", "Published references on cube-single (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {name} | {v['play']} | {v['noisy']} |" for name, v in REFERENCES.items()]

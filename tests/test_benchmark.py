@@ -36,8 +36,10 @@ def _held_out(id_r2: float, plan_r2: float) -> dict:
 
 
 def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None,
-              **extra):
+              episodes_per_task=None, **extra):
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
+    if episodes_per_task:
+        final["episodes_per_task"] = episodes_per_task
     result = {
         "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
         "curve": [final], "train_log": [], "speed": {"s_per_step": 0.5, "data_loading_share": 0.02}, "diagnose": None,
@@ -99,16 +101,34 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
 
 
 def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(tmp_path):
-    _fake_run(tmp_path, "near", "cube-double-play", 0, [70, 0, 0, 0, 0], train_wall_s=3600.0)
-    _fake_run(tmp_path, "near", "cube-double-play", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0)
-    _fake_run(tmp_path, "near", "cube-double-play", 1, [90, 30, 40, 10, 20], tag="-wide", train_wall_s=3660.0)
-    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [50, 10, 0, 0, 0], train_wall_s=3600.0)
+    amx = {"cpu_model": "Intel(R) Xeon(R) Processor", "cpu_flags": ["avx2", "avx512f", "avx512_bf16", "amx_bf16"]}
+    avx2 = {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "fma"]}
+    hour, quarter = {"train_seconds": 3600.0}, {"train_seconds": 900.0}
+    _fake_run(tmp_path, "near", "cube-double-play", 0, [70, 0, 0, 0, 0], train_wall_s=3600.0, machine=amx,
+              calibration=hour, episodes_per_task=50)
+    # the same recipe on another machine, under its own tag and with a speed-only flag: a second seed of the row
+    _fake_run(tmp_path, "near", "cube-double-play", 1, [60, 0, 0, 0, 0], tag="-epyc", train_wall_s=3600.0, machine=avx2,
+              train_args=["--policy.energy_grad=compiled"], calibration=hour, episodes_per_task=10)
+    wide = ["--policy.energy_grad=compiled", "--policy.future_offsets=[8,16]"]
+    _fake_run(tmp_path, "near", "cube-double-play", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0,
+              machine=avx2, train_args=wide, calibration=hour)
+    _fake_run(tmp_path, "near", "cube-double-play", 1, [90, 30, 40, 10, 20], tag="-wide2", train_wall_s=3660.0,
+              machine=avx2, train_args=wide[1:], calibration=hour)
+    # the same flags for another wall-clock: a recipe of its own
+    _fake_run(tmp_path, "near", "cube-double-play", 0, [0] * 5, tag="-wide-15m", train_wall_s=900.0, machine=avx2,
+              train_args=wide, calibration=quarter)
+    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [50, 10, 0, 0, 0], tag="-epyc", train_wall_s=3600.0, machine=avx2,
+              calibration=hour)
     _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, tag="-ogbench-jax", implementation="OGBench JAX")
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
     rows = [r for r in (tmp_path / "results.md").read_text().splitlines() if r.startswith("| cube-double-play |")]
+    rest = "| **12** (1 seed: 12 EPYC avx2; 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |"
     assert rows == [
-        "| cube-double-play | shipped config | **14** (1 seed, 60 min) | **12** (1 seed, 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |",
-        "| cube-double-play | `--tag=-wide` | **39 ± 1** (2 seeds, 60 min) | **12** (1 seed, 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |",
+        "| cube-double-play | shipped config (tags: none, '-epyc') | **13 ± 1** (2 seeds: 14 Xeon AMX, 12 EPYC avx2; "
+        f"60 min; 10/50 episodes per task) {rest}",
+        "| cube-double-play | `--policy.future_offsets=[8,16]` (tags: '-wide', '-wide2') | **39 ± 1** (2 seeds: 40 EPYC "
+        f"avx2, 38 EPYC avx2; 60 min) {rest}",
+        f"| cube-double-play | `--policy.future_offsets=[8,16]`, 15 min (tags: '-wide-15m') | **0** (1 seed: 0 EPYC avx2; 15 min) {rest}",
     ], rows
 
 
