@@ -4,7 +4,7 @@ of a wall-clock budget's table: same npz files, same training time, OGBench's ev
 Runs in a JAX environment with ogbench installed, from an OGBench checkout; OGBench's code stays outside the
 repository, and only the result file comes in:
 
-    python -m venv /tmp/jax && /tmp/jax/bin/pip install "jax[cpu]" flax optax distrax ml_collections ogbench wandb
+    python -m venv /tmp/jax && /tmp/jax/bin/pip install "jax[cpu]" flax optax distrax ml_collections ogbench "wandb<0.19"
     taskset -c 0 /tmp/jax/bin/python benchmarks/parity/ogbench_reference_run.py --ogbench_path=<checkout> \
         --agent=gciql --dataset=play --train_npz=<...>/cube-single-play-1000ep.npz \
         --val_npz=<...>/cube-single-play-1000ep-val.npz --train_seconds=3600 --out=/tmp/ogbench_runs
@@ -12,7 +12,7 @@ repository, and only the result file comes in:
 ``taskset -c 0`` plus single-threaded XLA keeps it on one core, like the budget's PyTorch runs. A probe of
 ``--probe_steps`` updates times OGBench's step; the run then trains ``train_seconds / s_per_step`` steps and
 evaluates once at the end (main.py also evaluates at step 1; that time is not counted as training). Weights &
-Biases runs offline. The result file (``<out>/<method>-ogbench-jax_<dataset>_seed<seed>.json``) has the fields
+Biases runs offline (wandb < 0.19: OGBench's ``setup_wandb`` passes ``start_method``, which later wandb rejects). The result file (``<out>/<method>-ogbench-jax_<dataset>_seed<seed>.json``) has the fields
 ``benchmarks/report.py`` reads; copy it to ``benchmarks/reports/<budget>/runs/`` and rebuild the report.
 """
 
