@@ -134,7 +134,7 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         found = [r for key, rs in by.items() if key[1] == name for r in rs if not r.get("implementation")]
         if not found:
             continue
-        gciql = cell([r for r in found if recipe(r)[:2] == ("gciql", ()) and recipe(r)[2] in (None, train_seconds)])
+        gciql = cell([r for r in found if recipe(r) in {("gciql", (), None), ("gciql", (), train_seconds)}])
         recipes: dict[tuple, list[dict]] = {}
         for r in found:
             if r["method"] == "near":
