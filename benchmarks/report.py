@@ -91,6 +91,8 @@ def recipe(result: dict) -> tuple:
     """What a run trained: its method, the flags that change the training (not the speed-only ones) and its
     wall-clock; the ``--tag`` is only a name, and one recipe run on several machines is one row of seeds."""
     flags = sorted(a for a in result.get("train_args") or [] if not a.startswith(SPEED_ONLY_FLAGS))
+    if fraction := result.get("refine_warmup_fraction"):
+        flags = sorted([*flags, f"--refine_warmup_fraction={fraction}"])
     seconds = (result.get("calibration") or {}).get("train_seconds")
     return result["method"], tuple(flags), seconds
 

@@ -112,6 +112,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tag", default="", help="names a recipe variant: its runs get rows of their own")
     p.add_argument("--train_args", action="append", default=None, help="an extra lerobot-train flag of a variant, "
                    "e.g. --train_args=--policy.num_train_refine_steps=1; repeat it for several (give it a --tag)")
+    p.add_argument("--refine_warmup_fraction", type=float, default=0.0,
+                   help="NEaR trains its first fraction of steps with T = 1, the rest with T = 2 "
+                   "(--policy.train_refine_warmup_steps from the calibrated step count; give it a --tag)")
     p.add_argument("--train_seconds", type=float, default=None, help="override the budget's training wall-clock")
     p.add_argument("--eval_episodes", type=int, default=None,
                    help="override the budget's episodes per task on the final checkpoint (a quick look: give it a --tag)")
@@ -134,9 +137,12 @@ def main(argv: list[str] | None = None) -> None:
         if args.curve_episodes < 0:
             p.error("--curve_episodes must be >= 0 (0: evaluate only the final checkpoint)")
         budget = replace(budget, curve_episodes=args.curve_episodes)
-    overrides = args.train_args or args.train_seconds or args.eval_episodes is not None or args.curve_episodes is not None
+    if not 0.0 <= args.refine_warmup_fraction < 1.0:
+        p.error(f"--refine_warmup_fraction must be in [0, 1) (0: T = 2 throughout), got {args.refine_warmup_fraction}")
+    overrides = args.train_args or args.train_seconds or args.refine_warmup_fraction or args.eval_episodes is not None or args.curve_episodes is not None
     if overrides and not args.tag:
-        p.error("a variant (--train_args / --train_seconds / --eval_episodes / --curve_episodes) needs a --tag, "
+        p.error("a variant (--train_args / --refine_warmup_fraction / --train_seconds / --eval_episodes / "
+                "--curve_episodes) needs a --tag, "
                 "so its rows stay apart")
     if bad := [d for d in args.datasets.split(",") if d not in DATASETS]:
         p.error(f"--datasets: unknown dataset(s) {bad}; the datasets are {', '.join(DATASETS)}")

@@ -109,9 +109,18 @@ class Run:
         ]  # fmt: skip
         if self.method not in BASELINE_SKIPS_EXTRA:
             cmd += self.budget.extra_train_args
+        if warmup := self.refine_warmup_steps(steps):
+            cmd.append(f"--policy.train_refine_warmup_steps={warmup}")
         if self.method in self.budget.batch_multiplier:
             cmd.append(f"--policy.batch_multiplier={self.budget.batch_multiplier[self.method]}")
         return cmd + list(self.args.train_args)
+
+    def refine_warmup_steps(self, steps: int) -> int:
+        """NEaR's T = 1 steps for ``--refine_warmup_fraction`` of a run of ``steps`` (0: none). A fraction, not a
+        count, so the calibration's probes train the run's own mix of T = 1 and T = 2 steps and their rate is the
+        run's; a resume keeps the count its first start saved in the policy config."""
+        fraction = getattr(self.args, "refine_warmup_fraction", 0.0)
+        return int(fraction * steps) if self.method == "near" and fraction else 0
 
     def _resume_command(self, train_config: Path, steps: int) -> list[str]:
         return [str(BIN / "lerobot-train"), f"--config_path={train_config}", "--resume=true", f"--steps={steps}"]
@@ -141,14 +150,25 @@ class Run:
             if checkpoint <= last_checked or checkpoint >= attempt["steps"]:
                 return None
             last_checked = checkpoint
-            first_check = not any(a.get("step_rate_checks") for a in attempts)
+            first_check = not any("s_per_step" in r for a in attempts for r in a.get("step_rate_checks", []))
             records = attempt.setdefault("step_rate_checks", [])
+            # NEaR's T = 1 warm-up steps go faster than the T = 2 steps after them, which are all that is left
+            # once it is over: the rate that projects the rest is the one measured after the switch.
+            config = json.loads((last / "pretrained_model" / "config.json").read_text())
+            switch = config.get("train_refine_warmup_steps") or 0
+            if checkpoint <= switch:
+                records.append({"at_step": checkpoint, "skipped": f"T = 1 warm-up until step {switch}"})
+                return None
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
-            if len(points) < 2 or points[-1]["time"] <= points[0]["time"]:
+            after = [p for p in points if p["step"] >= switch]
+            if len(after) < 2 or after[-1]["time"] <= after[0]["time"]:
                 records.append({"at_step": checkpoint, "skipped": "too few log lines before it"})
                 return None
-            rate = (points[-1]["time"] - points[0]["time"]) / (points[-1]["step"] - points[0]["step"])
-            startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * rate, 0.0)
+            rate = (after[-1]["time"] - after[0]["time"]) / (after[-1]["step"] - after[0]["step"])
+            before = [p for p in points if p["step"] <= switch]
+            start_rate = (before[-1]["time"] - before[0]["time"]) / (before[-1]["step"] - before[0]["step"]) \
+                if len(before) >= 2 and before[-1]["time"] > before[0]["time"] else rate
+            startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * start_rate, 0.0)
             projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
             record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}
             records.append(record)
@@ -322,6 +342,7 @@ class Run:
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
             "train_args": list(args.train_args), "eval_batch_size": args.eval_batch_size,
+            "refine_warmup_fraction": getattr(args, "refine_warmup_fraction", 0.0) or None,
         }  # fmt: skip
         write_text_atomic(path, json.dumps(result))
         return result

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -210,7 +211,66 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
             assert budget.samples_per_step(method) == 1024
 
 
-@pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900"])
+def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
+                              tag="-warmup", refine_warmup_fraction=0.6)  # fmt: skip
+    budget = run_benchmark.BUDGETS["cpu-15m"]
+    for method, steps, expected in (("near", 50, ["--policy.train_refine_warmup_steps=30"]),
+                                    ("near", 2500, ["--policy.train_refine_warmup_steps=1500"]), ("gciql", 2500, [])):  # fmt: skip
+        run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
+        cmd = run.train_command(steps, tmp_path / "train", 10, 50)
+        assert [c for c in cmd if c.startswith("--policy.train_refine_warmup_steps=")] == expected
+    plain = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "p",
+                       argparse.Namespace(**{**vars(args), "refine_warmup_fraction": 0.0}), {})  # fmt: skip
+    assert not any("train_refine_warmup" in c for c in plain.train_command(2500, tmp_path / "train", 10, 50))
+    # a recipe of its own in the report, and a fraction that is not one is refused before any work
+    assert report.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != report.recipe({"method": "near"})
+    with pytest.raises(SystemExit):
+        run_benchmark.main(["--stages=report", "--tag=-w", "--refine_warmup_fraction=1.0", f"--report_dir={tmp_path}"])
+    assert "--refine_warmup_fraction must be in [0, 1)" in capsys.readouterr().err
+
+
+def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_switch(tmp_path):
+    """T = 1 steps at 0.2 s, then T = 2 steps at 0.5 s from step 600 on: no check while T = 1 lasts (its rate would
+    project too short a run), and after the switch the T = 2 rate alone projects the steps left."""
+    from datetime import datetime
+
+    train_dir = tmp_path / "run" / "train"
+    # the last log line (step 800) is 230 s after the start, which was 240 s ago
+    start, log_freq, steps = float(int(time.time())) - 240, 100, 1000
+
+    def save(step: int):
+        ckpt = train_dir / "checkpoints" / f"{step:06d}"
+        (ckpt / "training_state").mkdir(parents=True)
+        (ckpt / "pretrained_model").mkdir()
+        (ckpt / "pretrained_model" / "config.json").write_text(json.dumps({"train_refine_warmup_steps": 600}))
+        last = train_dir / "checkpoints" / "last"
+        last.unlink(missing_ok=True)
+        last.symlink_to(ckpt.name)
+
+    def log_until(step: int):
+        times = {s: start + 10 + 0.2 * min(s, 600) + 0.5 * max(s - 600, 0) for s in range(100, step + 1, log_freq)}
+        lines = [LINE.replace("2026-12-13 10:32:19", datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S"))
+                 for t in times.values()]  # fmt: skip
+        (tmp_path / "train.log").write_text("\n".join(lines) + "\n")
+
+    budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=450.0)
+    run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", argparse.Namespace(), {})
+    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
+    check = run._step_rate_check(attempts, log_freq)
+    save(500), log_until(500)
+    assert check() is None and attempts[0]["step_rate_checks"] == [{"at_step": 500, "skipped": "T = 1 warm-up until step 600"}]
+    save(800), log_until(800)
+    corrected = check()
+    record = attempts[0]["step_rate_checks"][-1]
+    assert record["s_per_step"] == pytest.approx(0.5, abs=0.02) and record["startup_s"] == pytest.approx(10, abs=2)
+    # 10 + 120 + 100 s so far, 200 steps left at 0.5 s: 330 s, below the 450 s budget, so the run gets more steps
+    assert record["projected_s"] == pytest.approx(330, abs=10)
+    assert corrected == record["corrected_steps"] == pytest.approx(800 + (450 - 240 - 10) / 0.5, abs=10)  # 200 s left
+
+
+@pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900",
+                                  "--refine_warmup_fraction=0.5"])
 def test_a_budget_override_needs_a_tag(tmp_path, capsys, flag):
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", flag, f"--report_dir={tmp_path}"])
