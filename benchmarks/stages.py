@@ -153,14 +153,15 @@ class Run:
             first_check = not any("s_per_step" in r for a in attempts for r in a.get("step_rate_checks", []))
             records = attempt.setdefault("step_rate_checks", [])
             # NEaR's T = 1 warm-up steps go faster than the T = 2 steps after them, which are all that is left
-            # once it is over: the rate that projects the rest is the one measured after the switch.
+            # once it is over: the rate that projects the rest is the one measured from the last log line before
+            # the switch on (the log interval it falls in counts as T = 2: at most one interval of T = 1 steps).
             config = json.loads((last / "pretrained_model" / "config.json").read_text())
             switch = config.get("train_refine_warmup_steps") or 0
             if checkpoint <= switch:
                 records.append({"at_step": checkpoint, "skipped": f"T = 1 warm-up until step {switch}"})
                 return None
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
-            after = [p for p in points if p["step"] >= switch]
+            after = points[max([i for i, p in enumerate(points) if p["step"] <= switch], default=0):]
             if len(after) < 2 or after[-1]["time"] <= after[0]["time"]:
                 records.append({"at_step": checkpoint, "skipped": "too few log lines before it"})
                 return None
