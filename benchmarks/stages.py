@@ -66,6 +66,13 @@ def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, 
     return repo_id, root
 
 
+def steady_rate(points: list[dict]) -> float | None:
+    """Seconds per step between the first and the last of some log lines (None: too few to tell)."""
+    if len(points) < 2 or points[-1]["time"] <= points[0]["time"]:
+        return None
+    return (points[-1]["time"] - points[0]["time"]) / (points[-1]["step"] - points[0]["step"])
+
+
 def save_frequency(steps: int, checkpoints: int) -> int:
     """LeRobot saves every ``save_freq`` steps and at the last one; rounding up makes the last periodic save the
     final step itself, so a run leaves ``checkpoints`` checkpoints, not an extra near-duplicate just before the end."""
@@ -161,14 +168,12 @@ class Run:
                 records.append({"at_step": checkpoint, "skipped": f"T = 1 warm-up until step {switch}"})
                 return None
             points = [p for p in parse_train_log(log, log_freq, start_step) if p["step"] <= checkpoint]
-            after = points[max([i for i, p in enumerate(points) if p["step"] <= switch], default=0):]
-            if len(after) < 2 or after[-1]["time"] <= after[0]["time"]:
+            before = [p for p in points if p["step"] <= switch]
+            rate = steady_rate(points[max(len(before) - 1, 0):])
+            if rate is None:
                 records.append({"at_step": checkpoint, "skipped": "too few log lines before it"})
                 return None
-            rate = (after[-1]["time"] - after[0]["time"]) / (after[-1]["step"] - after[0]["step"])
-            before = [p for p in points if p["step"] <= switch]
-            start_rate = (before[-1]["time"] - before[0]["time"]) / (before[-1]["step"] - before[0]["step"]) \
-                if len(before) >= 2 and before[-1]["time"] > before[0]["time"] else rate
+            start_rate = steady_rate(before) or rate
             startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * start_rate, 0.0)
             projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
             record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}
