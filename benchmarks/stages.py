@@ -329,19 +329,24 @@ class Run:
         train = self.train(calibration["steps"] if calibration else self.budget.steps[self.method])
         steps, log_points = train["steps"], train["log"]
         curve = self.evaluate(steps)
+        policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
+        # the batch the run trained with, which a --train_args=--batch_size=N overrides
+        train_cfg_path = self.last_checkpoint / "train_config.json"
+        train_cfg = json.loads(train_cfg_path.read_text()) if train_cfg_path.exists() else {}
+        loader_batch = train_cfg.get("batch_size", self.budget.batch_size[self.method])
+        samples_per_step = loader_batch * policy_cfg.get("batch_multiplier", 1)
         speed = {}
         if log_points:
             step_s = np.array([p["updt_s"] + p["data_s"] for p in log_points[1:] or log_points])
             data_s = np.array([p["data_s"] for p in log_points[1:] or log_points])
             speed = {"s_per_step": float(np.median(step_s)),
-                     "samples_per_s": self.budget.samples_per_step(self.method) / float(np.median(step_s)),
+                     "samples_per_s": samples_per_step / float(np.median(step_s)),
                      "data_loading_share": float(np.sum(data_s) / np.sum(step_s))}  # fmt: skip
-        policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
         args = self.args
         result = {
             "method": self.method, "dataset": self.dataset, "seed": self.seed, "goal_dims": policy_cfg.get("goal_dims"),
-            "steps": steps, "batch_size": self.budget.samples_per_step(self.method),
-            "loader_batch_size": self.budget.batch_size[self.method], "final": curve[-1] if curve else None,
+            "steps": steps, "batch_size": samples_per_step,
+            "loader_batch_size": loader_batch, "final": curve[-1] if curve else None,
             "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
             "resumed": train.get("resumed", 0),
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),

@@ -196,6 +196,27 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval") and "--eval.batch_size=5" in commands[0]
 
 
+@pytest.mark.parametrize("method, saved, expected", [("near", 32, (32, 32)), ("gciql", 256, (256, 1024))])
+def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch, method, saved, expected):
+    """A --train_args=--batch_size=N variant is recorded with N (from the checkpoint's train config), not with
+    the budget's default, and a baseline's frames per step count its batch multiplier."""
+    monkeypatch.setattr(stages, "run", lambda cmd, log, env=None: None)
+    monkeypatch.setattr(common, "run", lambda cmd, log, env=None: None)
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[f"--batch_size={saved}"],
+                              threads=1, budget="cpu-15m", tag="-b32")  # fmt: skip
+    run_dir = tmp_path / "runs" / f"{method}_play_seed0"
+    _finished_run_dir(run_dir)
+    last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
+    (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21], "batch_multiplier": 4 if method == "gciql" else 1}))
+    (last / "train_config.json").write_text(json.dumps({"batch_size": saved}))
+    (run_dir / "train.json").write_text(json.dumps({"steps": 20, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0,
+                                                    "log": [{"step": s, "updt_s": 0.5, "data_s": 0.0} for s in (10, 20)]}))  # fmt: skip
+    run = stages.Run(method, "play", 0, run_benchmark.BUDGETS["cpu-15m"], ("local/x", tmp_path / "x"), run_dir, args, {})
+    result = run.result()
+    assert (result["loader_batch_size"], result["batch_size"]) == expected
+    assert result["speed"]["samples_per_s"] == expected[1] / 0.5
+
+
 def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
     """OGBench's 1024 frames per step: the loader's 256 plus 3 x 256 drawn from memory, counted in the result."""
     args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
