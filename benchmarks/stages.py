@@ -329,11 +329,9 @@ class Run:
         train = self.train(calibration["steps"] if calibration else self.budget.steps[self.method])
         steps, log_points = train["steps"], train["log"]
         curve = self.evaluate(steps)
+        # what the run trained with, as LeRobot saved it (a --train_args=--batch_size=N overrides the budget's)
         policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
-        # the batch the run trained with, which a --train_args=--batch_size=N overrides
-        train_cfg_path = self.last_checkpoint / "train_config.json"
-        train_cfg = json.loads(train_cfg_path.read_text()) if train_cfg_path.exists() else {}
-        loader_batch = train_cfg.get("batch_size", self.budget.batch_size[self.method])
+        loader_batch = json.loads((self.last_checkpoint / "train_config.json").read_text())["batch_size"]
         samples_per_step = loader_batch * policy_cfg.get("batch_multiplier", 1)
         speed = {}
         if log_points:

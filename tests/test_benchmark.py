@@ -167,6 +167,7 @@ def _finished_run_dir(run_dir: Path, steps: int = 20) -> None:
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
     last.mkdir(parents=True)
     (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21]}))
+    (last / "train_config.json").write_text(json.dumps({"batch_size": 64}))
 
 
 def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path, monkeypatch):
