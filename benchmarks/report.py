@@ -158,13 +158,33 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
     ]  # fmt: skip
 
 
+def trained_config(result: dict) -> tuple | None:
+    """The policy fields and the loader batch a run trained with (None for results from before they were
+    recorded): runs of one name whose configs differ are not seeds of one recipe."""
+    if "policy_recipe" not in result:
+        return None
+    return (*sorted(result["policy_recipe"].items()), ("batch_size", result.get("loader_batch_size")))
+
+
+def _config_label(config: tuple | None) -> str:
+    return "config not recorded" if config is None else ", ".join(f"{k}={v}" for k, v in config)
+
+
 def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
     results = [json.loads(p.read_text()) for p in sorted(report_dir.glob("runs/*.json"))]
     by = {}
     for r in results:
         if r["final"]:
             dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
-            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims), []).append(r)
+            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims, trained_config(r)), []).append(r)
+    # a name trained with several configs on one dataset gets one row per config, each labelled with its config
+    configs_of = {}
+    for method, dataset, dims, config in by:
+        configs_of.setdefault((method, dataset, dims), set()).add(config)
+
+    def label(method: str, dataset: str, dims, config, implementation=None) -> str:
+        text = _row_label(method, dims, implementation)
+        return text + f" [{_config_label(config)}]" if len(configs_of[(method, dataset, dims)]) > 1 else text
     lines = [
         f"# OGBench benchmark (cube-single and the suite), budget `{budget_name}`",
         "",
@@ -177,10 +197,10 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
     ]
     summary = {}
     def order(item):
-        (method, dataset, dims), runs = item
-        return dataset_order(dataset), dataset, METHODS.index(runs[0]["method"]), method, str(dims)
+        (method, dataset, dims, config), runs = item
+        return dataset_order(dataset), dataset, METHODS.index(runs[0]["method"]), method, str(dims), str(config)
 
-    for (method, dataset, dims), runs in sorted(by.items(), key=order):
+    for (method, dataset, dims, config), runs in sorted(by.items(), key=order):
         tasks = [_mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
         overall = [r["final"]["overall"] for r in runs]
         sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
@@ -191,11 +211,12 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         minutes = [m for m in map(training_minutes, runs) if m]
         revisions = ", ".join(sorted({r.get("revision", "?")[:8] for r in runs}))
         samples = _big(float(np.mean([r["steps"] * r["batch_size"] for r in runs])))
-        head = (f"| {_row_label(method, dims, runs[0].get('implementation'))} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
+        head = (f"| {label(method, dataset, dims, config, runs[0].get('implementation'))} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
                 f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
         lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
+        key = key if key not in summary else f"{key}/{_config_label(config)}"
         summary[key] = {"overall_mean": float(np.mean(overall)), "overall_std": float(np.std(overall, ddof=1)) if len(overall) > 1 else 0.0, "n_seeds": len(runs)}
     held = [(key, runs) for key, runs in sorted(by.items(), key=lambda kv: (dataset_order(kv[0][1]), str(kv[0][2])))
             if all(r.get("held_out") for r in runs)]  # fmt: skip
@@ -208,12 +229,12 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
             f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz | plan: gripper | plan: cube xyz | plan: objects | plan: all varying dims | waypoint: objects |",
             "|---|---|---|---|---|---|---|---|---|---|",
         ]  # fmt: skip
-        for (method, dataset, dims), runs in held:
+        for (method, dataset, dims, config), runs in held:
             h = [r["held_out"] for r in runs]
             idm = [f"{np.mean([x['inverse_dynamics_r2_mean'][str(j)] for x in h]):.2f}" for j in (1, j_max)]
             plan = [_mean_r2([x["plan_next_token_r2"].get(k) for x in h]) for k in ("effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims")]
             plan.append(_mean_r2([x.get("plan_waypoint_r2", {}).get("objects") for x in h]))
-            lines.append(f"| {_row_label(method, dims)} | {dataset} | " + " | ".join(idm + plan) + " |")
+            lines.append(f"| {label(method, dataset, dims, config)} | {dataset} | " + " | ".join(idm + plan) + " |")
     lines += suite_table(by, budget.train_seconds)
     lines += ["", "Published references on cube-single (OGBench protocol: 1M steps × batch 1024 for the baselines, 50 episodes × 5 tasks, 8 seeds):", "",
               "| method | play | noisy |", "|---|---|---|"]  # fmt: skip

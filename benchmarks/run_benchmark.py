@@ -55,6 +55,9 @@ class Budget:
     # --policy.batch_multiplier of the baselines: each step trains on batch_size x k frames, the loader
     # delivering batch_size of them (see GoalConditionedBaselineConfig.batch_multiplier).
     batch_multiplier: dict[str, int] = field(default_factory=dict)
+    # NEaR trains this first fraction of its calibrated steps with T = 1, the rest with T = 2 (a short budget's
+    # recipe: the T = 1 steps cost half as much); --refine_warmup_fraction overrides it.
+    refine_warmup_fraction: float = 0.0
 
     def samples_per_step(self, method: str) -> int:
         return self.batch_size[method] * self.batch_multiplier.get(method, 1)
@@ -90,8 +93,11 @@ BUDGETS = {
     ),
 }
 # A quarter of an hour of one core (issue 20: learning per CPU-minute), otherwise as cpu-1h; the same gradient as
-# autograd's, compiled (energy.py), so the quarter hour is spent on steps rather than overhead.
+# autograd's, compiled (energy.py), so the quarter hour is spent on steps rather than overhead. NEaR's quarter-hour
+# recipe is short of updates, not of samples: batch 32 and T = 1 for the first half of the steps (both measured in
+# benchmarks/reports/cpu-15m/results.md).
 BUDGETS["cpu-15m"] = replace(BUDGETS["cpu-1h"], train_seconds=900.0, seeds=[0, 1], checkpoints=3,
+                             batch_size={**BUDGETS["cpu-1h"].batch_size, "near": 32}, refine_warmup_fraction=0.5,
                              extra_train_args=["--policy.energy_grad=compiled"])  # fmt: skip
 
 
@@ -112,9 +118,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--tag", default="", help="names a recipe variant: its runs get rows of their own")
     p.add_argument("--train_args", action="append", default=None, help="an extra lerobot-train flag of a variant, "
                    "e.g. --train_args=--policy.num_train_refine_steps=1; repeat it for several (give it a --tag)")
-    p.add_argument("--refine_warmup_fraction", type=float, default=0.0,
+    p.add_argument("--refine_warmup_fraction", type=float, default=None,
                    help="NEaR trains its first fraction of steps with T = 1, the rest with T = 2 "
-                   "(--policy.train_refine_warmup_steps from the calibrated step count; give it a --tag)")
+                   "(--policy.train_refine_warmup_steps from the calibrated step count; default: the budget's; "
+                   "another value needs a --tag)")
     p.add_argument("--train_seconds", type=float, default=None, help="override the budget's training wall-clock")
     p.add_argument("--eval_episodes", type=int, default=None,
                    help="override the budget's episodes per task on the final checkpoint (a quick look: give it a --tag)")
@@ -137,9 +144,12 @@ def main(argv: list[str] | None = None) -> None:
         if args.curve_episodes < 0:
             p.error("--curve_episodes must be >= 0 (0: evaluate only the final checkpoint)")
         budget = replace(budget, curve_episodes=args.curve_episodes)
+    warmup_override = args.refine_warmup_fraction is not None and args.refine_warmup_fraction != budget.refine_warmup_fraction
+    if args.refine_warmup_fraction is None:
+        args.refine_warmup_fraction = budget.refine_warmup_fraction
     if not 0.0 <= args.refine_warmup_fraction < 1.0:
         p.error(f"--refine_warmup_fraction must be in [0, 1) (0: T = 2 throughout), got {args.refine_warmup_fraction}")
-    overrides = args.train_args or args.train_seconds or args.refine_warmup_fraction or args.eval_episodes is not None or args.curve_episodes is not None
+    overrides = args.train_args or args.train_seconds or warmup_override or args.eval_episodes is not None or args.curve_episodes is not None
     if overrides and not args.tag:
         p.error("a variant (--train_args / --refine_warmup_fraction / --train_seconds / --eval_episodes / "
                 "--curve_episodes) needs a --tag, "

@@ -36,6 +36,10 @@ STEP_RATE_RECHECK_TOLERANCE = 0.02
 STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
+# The policy-config fields that change what a run learns (its size, its optimizer, NEaR's T), recorded with each
+# result so that the report keeps runs of one name but different configs (say, before and after a config
+# changed) in rows of their own.
+RECIPE_FIELDS = ("n_layers", "dim_model", "n_heads", "dim_feedforward", "optimizer_lr", "num_train_refine_steps", "alpha")
 
 
 def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, Path]:
@@ -352,6 +356,7 @@ class Run:
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
             "train_args": list(args.train_args), "eval_batch_size": args.eval_batch_size,
             "refine_warmup_fraction": getattr(args, "refine_warmup_fraction", 0.0) or None,
+            "policy_recipe": {k: policy_cfg[k] for k in RECIPE_FIELDS if k in policy_cfg},
         }  # fmt: skip
         write_text_atomic(path, json.dumps(result))
         return result

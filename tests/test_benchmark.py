@@ -101,6 +101,27 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     assert "| 10 × 4 | 40 | 59 | 1 |" in jax_row and "**20**" in jax_row
 
 
+def test_runs_of_one_name_with_different_configs_get_a_row_each_that_names_its_config(tmp_path):
+    """A config changed under an untagged name (4 layers, then 2 at batch 32): its runs are not seeds of one
+    recipe. Results from before the config was recorded keep a row of their own."""
+    two_layers = {"n_layers": 2, "optimizer_lr": 0.001}
+    _fake_run(tmp_path, "near", "play", 0, [0] * 5)  # recorded before policy_recipe existed
+    _fake_run(tmp_path, "near", "play", 1, [80] * 5, policy_recipe=two_layers, loader_batch_size=32)
+    _fake_run(tmp_path, "near", "play", 2, [100] * 5, policy_recipe=two_layers, loader_batch_size=32)
+    _fake_run(tmp_path, "near", "play", 3, [40] * 5, policy_recipe={**two_layers, "n_layers": 4}, loader_batch_size=32)
+    _fake_run(tmp_path, "near", "noisy", 0, [60] * 5, policy_recipe=two_layers, loader_batch_size=64)
+    report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
+    lines = (tmp_path / "results.md").read_text().split("Held-out")[0].splitlines()
+    rows = {tuple(r.split(" | ")[:2]): r for r in lines if r.startswith("| near")}
+    name = "| near (this repo goal: all dims)"
+    assert len(rows) == 4
+    pooled = rows[(f"{name} [n_layers=2, optimizer_lr=0.001, batch_size=32]", "play")]
+    assert "**90 ± 14**" in pooled and " | 2 | " in pooled
+    assert "**0**" in rows[(f"{name} [config not recorded]", "play")]
+    assert "**40**" in rows[(f"{name} [n_layers=4, optimizer_lr=0.001, batch_size=32]", "play")]
+    assert "**60**" in rows[(name, "noisy")]  # one config on a dataset: its row keeps the plain name
+
+
 def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(tmp_path):
     amx = {"cpu_model": "Intel(R) Xeon(R) Processor", "cpu_flags": ["avx2", "avx512f", "avx512_bf16", "amx_bf16"]}
     avx2 = {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "fma"]}
@@ -208,7 +229,8 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
     run_dir = tmp_path / "runs" / f"{method}_play_seed0"
     _finished_run_dir(run_dir)
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
-    (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21], "batch_multiplier": 4 if method == "gciql" else 1}))
+    (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21], "batch_multiplier": 4 if method == "gciql" else 1,
+                                                  "optimizer_lr": 0.001, "device": "cpu"}))  # fmt: skip
     (last / "train_config.json").write_text(json.dumps({"batch_size": saved}))
     (run_dir / "train.json").write_text(json.dumps({"steps": 20, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0,
                                                     "log": [{"step": s, "updt_s": 0.5, "data_s": 0.0} for s in (10, 20)]}))  # fmt: skip
@@ -216,6 +238,8 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
     result = run.result()
     assert (result["loader_batch_size"], result["batch_size"]) == expected
     assert result["speed"]["samples_per_s"] == expected[1] / 0.5
+    # and the policy fields that change what it learns (not the device): the report's rows keep configs apart
+    assert result["policy_recipe"] == {"optimizer_lr": 0.001}
 
 
 def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
@@ -296,6 +320,21 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
 def test_a_budget_override_needs_a_tag(tmp_path, capsys, flag):
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", flag, f"--report_dir={tmp_path}"])
+    assert "needs a --tag" in capsys.readouterr().err
+
+
+def test_the_quarter_hour_budget_trains_near_at_batch_32_with_t1_for_the_first_half(tmp_path, capsys):
+    """cpu-15m's own recipe needs no flags and no tag; another warm-up fraction on it is a variant (a tag)."""
+    budget = run_benchmark.BUDGETS["cpu-15m"]
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
+                              tag="", refine_warmup_fraction=budget.refine_warmup_fraction)  # fmt: skip
+    cmd = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "near", args, {}).train_command(
+        4000, tmp_path / "train", 10, 50)
+    assert "--batch_size=32" in cmd and "--policy.train_refine_warmup_steps=2000" in cmd
+    assert run_benchmark.BUDGETS["cpu-1h"].refine_warmup_fraction == 0.0  # the hour keeps T = 2 throughout
+    run_benchmark.main(["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0.5", f"--report_dir={tmp_path}"])
+    with pytest.raises(SystemExit):
+        run_benchmark.main(["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0", f"--report_dir={tmp_path}"])
     assert "needs a --tag" in capsys.readouterr().err
 
 
