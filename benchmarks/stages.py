@@ -36,10 +36,11 @@ STEP_RATE_RECHECK_TOLERANCE = 0.02
 STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
-# The policy-config fields that change what a run learns (its size, its optimizer, NEaR's T), recorded with each
-# result so that the report keeps runs of one name but different configs (say, before and after a config
-# changed) in rows of their own.
-RECIPE_FIELDS = ("n_layers", "dim_model", "n_heads", "dim_feedforward", "optimizer_lr", "num_train_refine_steps", "alpha")
+# The policy-config fields that change what a run learns or how it plans (its size, its optimizer, NEaR's T in
+# training and planning, its replanning interval), recorded with each result so that the report keeps runs of one
+# name but different configs (say, before and after a config changed) in rows of their own. Scalars only.
+RECIPE_FIELDS = ("n_layers", "dim_model", "n_heads", "dim_feedforward", "optimizer_lr", "num_train_refine_steps",
+                 "num_inference_refine_steps", "n_action_steps", "alpha")
 
 
 def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, Path]:
