@@ -144,11 +144,11 @@ def main(argv: list[str] | None = None) -> None:
         if args.curve_episodes < 0:
             p.error("--curve_episodes must be >= 0 (0: evaluate only the final checkpoint)")
         budget = replace(budget, curve_episodes=args.curve_episodes)
-    warmup_override = args.refine_warmup_fraction is not None and args.refine_warmup_fraction != budget.refine_warmup_fraction
-    if args.refine_warmup_fraction is None:
-        args.refine_warmup_fraction = budget.refine_warmup_fraction
-    if not 0.0 <= args.refine_warmup_fraction < 1.0:
-        p.error(f"--refine_warmup_fraction must be in [0, 1) (0: T = 2 throughout), got {args.refine_warmup_fraction}")
+    warmup_override = args.refine_warmup_fraction not in (None, budget.refine_warmup_fraction)
+    if warmup_override:
+        if not 0.0 <= args.refine_warmup_fraction < 1.0:
+            p.error(f"--refine_warmup_fraction must be in [0, 1) (0: T = 2 throughout), got {args.refine_warmup_fraction}")
+        budget = replace(budget, refine_warmup_fraction=args.refine_warmup_fraction)
     overrides = args.train_args or args.train_seconds or warmup_override or args.eval_episodes is not None or args.curve_episodes is not None
     if overrides and not args.tag:
         p.error("a variant (--train_args / --refine_warmup_fraction / --train_seconds / --eval_episodes / "

@@ -128,10 +128,10 @@ class Run:
         return cmd + list(self.args.train_args)
 
     def refine_warmup_steps(self, steps: int) -> int:
-        """NEaR's T = 1 steps for ``--refine_warmup_fraction`` of a run of ``steps`` (0: none). A fraction, not a
+        """NEaR's T = 1 steps for the budget's ``refine_warmup_fraction`` of a run of ``steps`` (0: none). A fraction, not a
         count, so the calibration's probes train the run's own mix of T = 1 and T = 2 steps and their rate is the
         run's; a resume keeps the count its first start saved in the policy config."""
-        fraction = getattr(self.args, "refine_warmup_fraction", 0.0)
+        fraction = self.budget.refine_warmup_fraction
         return int(fraction * steps) if self.method == "near" and fraction else 0
 
     def _resume_command(self, train_config: Path, steps: int) -> list[str]:
@@ -356,7 +356,7 @@ class Run:
             "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
             "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
             "train_args": list(args.train_args), "eval_batch_size": args.eval_batch_size,
-            "refine_warmup_fraction": getattr(args, "refine_warmup_fraction", 0.0) or None,
+            "refine_warmup_fraction": self.budget.refine_warmup_fraction or None,
             "policy_recipe": {k: policy_cfg[k] for k in RECIPE_FIELDS if k in policy_cfg},
         }  # fmt: skip
         write_text_atomic(path, json.dumps(result))

@@ -259,15 +259,15 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
 
 def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
     args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
-                              tag="-warmup", refine_warmup_fraction=0.6)  # fmt: skip
-    budget = run_benchmark.BUDGETS["cpu-15m"]
+                              tag="-warmup")  # fmt: skip
+    budget = replace(run_benchmark.BUDGETS["cpu-15m"], refine_warmup_fraction=0.6)
     for method, steps, expected in (("near", 50, ["--policy.train_refine_warmup_steps=30"]),
                                     ("near", 2500, ["--policy.train_refine_warmup_steps=1500"]), ("gciql", 2500, [])):  # fmt: skip
         run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
         cmd = run.train_command(steps, tmp_path / "train", 10, 50)
         assert [c for c in cmd if c.startswith("--policy.train_refine_warmup_steps=")] == expected
-    plain = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "p",
-                       argparse.Namespace(**{**vars(args), "refine_warmup_fraction": 0.0}), {})  # fmt: skip
+    plain = stages.Run("near", "play", 0, replace(budget, refine_warmup_fraction=0.0), ("local/x", tmp_path / "x"),
+                       tmp_path / "p", args, {})  # fmt: skip
     assert not any("train_refine_warmup" in c for c in plain.train_command(2500, tmp_path / "train", 10, 50))
     # a recipe of its own in the report, and a fraction that is not one is refused before any work
     assert report.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != report.recipe({"method": "near"})
@@ -327,7 +327,7 @@ def test_the_quarter_hour_budget_trains_near_at_batch_32_with_t1_for_the_first_h
     """cpu-15m's own recipe needs no flags and no tag; another warm-up fraction on it is a variant (a tag)."""
     budget = run_benchmark.BUDGETS["cpu-15m"]
     args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
-                              tag="", refine_warmup_fraction=budget.refine_warmup_fraction)  # fmt: skip
+                              tag="")  # fmt: skip
     cmd = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "near", args, {}).train_command(
         4000, tmp_path / "train", 10, 50)
     assert "--batch_size=32" in cmd and "--policy.train_refine_warmup_steps=2000" in cmd
