@@ -201,32 +201,39 @@ class Run:
         process start, dataset loading and warm-up cost both probes the same and cancel, while every per-step
         cost (update, loader, EMA, logging) is counted. One probe timed by LeRobot's own log read 0.355 s/step
         where the run then went at 0.25-0.29 (warm-up included), or 0.056 where it went at 0.06 (overheads
-        outside updt_s/data_s left out).
+        outside updt_s/data_s left out). The short probe runs again after the long one and the faster of its two
+        counts: the first probe of a model on a fresh machine also fills torch.compile's on-disk cache, which
+        later starts only read (it once made the short probe as long as the long one).
         """
         if not self.budget.train_seconds:
             return None
         path = self.run_dir / "calibration.json"
         if path.exists():
             return json.loads(path.read_text())
-        walls = []
-        for probe_steps in PROBE_STEPS:
-            probe_dir = self.run_dir / f"calibration_{probe_steps}"
-            if probe_dir.exists():
-                shutil.rmtree(probe_dir)
-            log = self.run_dir / f"calibration_{probe_steps}.log"
-            start = time.perf_counter()
-            run(self.train_command(probe_steps, probe_dir, probe_steps, probe_steps), log, self.env)
-            walls.append(time.perf_counter() - start)
-            shutil.rmtree(probe_dir)
-        s_per_step = (walls[1] - walls[0]) / (PROBE_STEPS[1] - PROBE_STEPS[0])
+        short, long = PROBE_STEPS
+        walls = [self._probe(short, "calibration_short"), self._probe(long, "calibration_long"),
+                 self._probe(short, "calibration_short_again")]
+        s_per_step = (walls[1] - min(walls[0], walls[2])) / (long - short)
         if s_per_step <= 0:
             raise RuntimeError(f"calibration of {self.run_dir.name}: the longer probe was not slower ({walls}); "
                                "the machine's load changed during it: rerun with --rerun=calibrate")  # fmt: skip
         steps = int(min(self.budget.train_seconds / s_per_step, self.budget.steps[self.method]))
-        calibration = {"probe_steps": list(PROBE_STEPS), "probe_wall_s": walls, "s_per_step": s_per_step,
+        calibration = {"probe_steps": [short, long, short], "probe_wall_s": walls, "s_per_step": s_per_step,
                        "steps": steps, "train_seconds": self.budget.train_seconds}  # fmt: skip
         write_text_atomic(path, json.dumps(calibration))
         return calibration
+
+    def _probe(self, steps: int, name: str) -> float:
+        """Wall-clock seconds of a calibration probe: a lerobot-train of `steps` steps (log ``<name>.log``, its
+        output folder removed after)."""
+        probe_dir = self.run_dir / name
+        if probe_dir.exists():
+            shutil.rmtree(probe_dir)
+        start = time.perf_counter()
+        run(self.train_command(steps, probe_dir, steps, steps), self.run_dir / f"{name}.log", self.env)
+        wall = time.perf_counter() - start
+        shutil.rmtree(probe_dir)
+        return wall
 
     def train(self, steps: int) -> dict:
         path = self.run_dir / "train.json"

@@ -257,6 +257,32 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
             assert budget.samples_per_step(method) == 1024
 
 
+def test_the_calibration_is_not_fooled_by_a_first_probe_that_fills_the_compile_cache(tmp_path, monkeypatch):
+    """On a fresh machine the first probe also compiles (torch.compile's cache is cold): here 30 s more than its
+    later starts, which made the short probe nearly as long as the long one. The repeat of the short probe after
+    the long one is warm, and the rate comes out as the steps' own 0.1 s."""
+    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
+                              tag="")  # fmt: skip
+    budget = run_benchmark.BUDGETS["cpu-15m"]
+    run = stages.Run("near", "noisy", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "run", args, {})
+    clock, commands = [0.0], []
+
+    def fake_run(cmd, log, env):
+        steps = int(next(c for c in cmd if c.startswith("--steps=")).split("=")[1])
+        clock[0] += 20.0 + 0.1 * steps + (30.0 if not commands else 0.0)
+        commands.append(cmd)
+        Path(next(c for c in cmd if c.startswith("--output_dir=")).split("=", 1)[1]).mkdir(parents=True)
+
+    monkeypatch.setattr(stages, "run", fake_run)
+    monkeypatch.setattr(stages.time, "perf_counter", lambda: clock[0])
+    (tmp_path / "run").mkdir()
+    calibration = run.calibrate()
+    assert len(commands) == 3 and calibration["probe_wall_s"] == pytest.approx([55.0, 65.0, 25.0])
+    assert calibration["s_per_step"] == pytest.approx(0.1)
+    assert calibration["steps"] == int(budget.train_seconds / 0.1)
+    assert not any(p.is_dir() for p in (tmp_path / "run").iterdir())  # the probes' folders are gone, their logs kept
+
+
 def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
     args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
                               tag="-warmup")  # fmt: skip
