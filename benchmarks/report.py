@@ -31,6 +31,17 @@ def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
     return f"{method}{tag}_{dataset}_seed{seed}"
 
 
+def _core_rate(runs: list[dict]) -> str:
+    """The range of the runs' core matmul rates at calibration (GFLOP/s, the run's dtype; "–" where not measured):
+    one CPU model name and flags has come on hosts 2.5x apart in it, so a row's steps are read beside it."""
+    rates = [r["calibration"]["core_matmul_gflops"] for r in runs
+             if (r.get("calibration") or {}).get("core_matmul_gflops")]  # fmt: skip
+    if not rates:
+        return "–"
+    low, high = min(rates), max(rates)
+    return f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
+
+
 def _mean_std(values: list[float]) -> str:
     if not values:
         return "–"
@@ -190,10 +201,12 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         "",
         f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles (official: 1000). "
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
-        f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds.",
+        f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds. "
+        "Core GFLOP/s: a 1024² matmul on the run's threads and dtype just before its calibration, whatever ran beside "
+        "it (– where not measured): hosts of one CPU name and flags have differed 2.5× in it.",
         "",
-        "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | revision |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | core GFLOP/s | revision |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = {}
     def order(item):
@@ -213,7 +226,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         samples = _big(float(np.mean([r["steps"] * r["batch_size"] for r in runs])))
         head = (f"| {label(method, dataset, dims, config, runs[0].get('implementation'))} | {dataset} | {steps_text} × {runs[0]['batch_size']} | {samples} | "
                 f"{f'{np.mean(minutes):.0f}' if minutes else '–'} | {len(runs)} | ")  # fmt: skip
-        lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {revisions} |")
+        lines.append(head + " | ".join(tasks) + f" | **{_mean_std(overall)}** | {speed} | {_core_rate(runs)} | {revisions} |")
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
         key = key if key not in summary else f"{key}/{_config_label(config)}"

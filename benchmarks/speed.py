@@ -227,6 +227,8 @@ def main():
                    "settings: --policy.num_inference_refine_steps=1 --policy.warm_start_alpha=0.5)")
     p.add_argument("--profile", action="store_true", help="also profile the training step: time per op, and each "
                    "matmul shape's GFLOP/s in the step against the same matmul alone")
+    p.add_argument("--matmul_peak_only", action="store_true", help="time only the 1024² matmul of the dtype (fp32, "
+                   "bf16 with --use_amp): the core's rate now, which the benchmark records with each calibration")
     args, rest = p.parse_known_args()
     overrides = {}
     for item in rest:  # --policy.<field>=<json value>
@@ -234,6 +236,11 @@ def main():
         overrides[key] = json.loads(value) if value[:1] in "[{0123456789-" or value in ("true", "false") else value
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.matmul_peak_only:
+        dtype = torch.bfloat16 if args.use_amp else torch.float32
+        peak = matmul_peak_gflops(args.device, dtype, reps=20)
+        print(json.dumps({"matmul_peak_gflops": peak, "dtype": str(dtype), "torch_threads": torch.get_num_threads()}))
+        return
     torch.manual_seed(0)
     policy = build_policy(overrides, args.device)
     result = {"device": args.device, "torch_threads": torch.get_num_threads(), "use_amp": args.use_amp, "overrides": overrides}

@@ -210,6 +210,7 @@ class Run:
         path = self.run_dir / "calibration.json"
         if path.exists():
             return json.loads(path.read_text())
+        core_gflops = self._core_matmul_gflops()
         short, long = PROBE_STEPS
         walls = [self._probe(short, "calibration_short"), self._probe(long, "calibration_long"),
                  self._probe(short, "calibration_short_again")]
@@ -219,9 +220,20 @@ class Run:
                                "the machine's load changed during it: rerun with --rerun=calibrate")  # fmt: skip
         steps = int(min(self.budget.train_seconds / s_per_step, self.budget.steps[self.method]))
         calibration = {"probe_steps": [short, long, short], "probe_wall_s": walls, "s_per_step": s_per_step,
-                       "steps": steps, "train_seconds": self.budget.train_seconds}  # fmt: skip
+                       "steps": steps, "train_seconds": self.budget.train_seconds,
+                       "core_matmul_gflops": core_gflops}  # fmt: skip
         write_text_atomic(path, json.dumps(calibration))
         return calibration
+
+    def _core_matmul_gflops(self) -> float:
+        """This core's 1024² matmul rate now, in the run's dtype and threads (``benchmarks/speed.py``), beside
+        whatever the other cores run: hosts of one CPU model name and flags have differed 2.5x in it, so the
+        report shows it with each row's step counts."""
+        cmd = [str(BIN / "python"), "-m", "benchmarks.speed", "--matmul_peak_only", f"--device={self.args.device}",
+               f"--threads={self.args.threads or self.budget.threads}"] + (["--use_amp"] if self.args.use_amp else [])
+        log = self.run_dir / "core_matmul.log"
+        run(cmd, log, self.env)
+        return json.loads(log.read_text().strip().splitlines()[-1])["matmul_peak_gflops"]
 
     def _probe(self, steps: int, name: str) -> float:
         """Wall-clock seconds of a calibration probe: a lerobot-train of `steps` steps (log ``<name>.log``, its

@@ -268,6 +268,10 @@ def test_the_calibration_is_not_fooled_by_a_first_probe_that_fills_the_compile_c
     clock, commands = [0.0], []
 
     def fake_run(cmd, log, env):
+        if "--matmul_peak_only" in cmd:  # the core's rate, measured first
+            assert "--threads=1" in cmd
+            log.write_text('{"matmul_peak_gflops": 35.5, "dtype": "torch.float32", "torch_threads": 1}\n')
+            return
         steps = int(next(c for c in cmd if c.startswith("--steps=")).split("=")[1])
         clock[0] += 20.0 + 0.1 * steps + (30.0 if not commands else 0.0)
         commands.append(cmd)
@@ -280,7 +284,21 @@ def test_the_calibration_is_not_fooled_by_a_first_probe_that_fills_the_compile_c
     assert len(commands) == 3 and calibration["probe_wall_s"] == pytest.approx([55.0, 65.0, 25.0])
     assert calibration["s_per_step"] == pytest.approx(0.1)
     assert calibration["steps"] == int(budget.train_seconds / 0.1)
+    assert calibration["core_matmul_gflops"] == 35.5
     assert not any(p.is_dir() for p in (tmp_path / "run").iterdir())  # the probes' folders are gone, their logs kept
+
+
+def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
+    """Two hosts of one CPU name and flags, 2.5x apart: the row of their seeds says so; runs without the
+    measurement show a dash."""
+    for seed, rate in ((0, 35.2), (1, 88.4)):
+        _fake_run(tmp_path, "near", "noisy", seed, [80] * 5, calibration={"steps": 10, "core_matmul_gflops": rate})
+    _fake_run(tmp_path, "near", "play", 0, [80] * 5, calibration={"steps": 10})
+    report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
+    rows = [r for r in (tmp_path / "results.md").read_text().split("Held-out")[0].splitlines() if r.startswith("| near")]
+    (noisy,) = [r for r in rows if "| noisy |" in r]
+    (play,) = [r for r in rows if "| play |" in r]
+    assert noisy.endswith("| 0.50 | 2.0 % | 35-88 | 01234567 |") and play.endswith("| 0.50 | 2.0 % | – | 01234567 |")
 
 
 def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
