@@ -33,7 +33,7 @@ def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
 
 def _core_rate(runs: list[dict]) -> str:
     """The range of the runs' core matmul rates at calibration (GFLOP/s, the run's dtype; "–" where not measured):
-    one CPU model name and flags has come on hosts 2.5x apart in it, so a row's steps are read beside it."""
+    hosts of one CPU model name and flags can differ severalfold in it, so a row's steps are read beside it."""
     rates = [r["calibration"]["core_matmul_gflops"] for r in runs
              if (r.get("calibration") or {}).get("core_matmul_gflops")]  # fmt: skip
     if not rates:
@@ -203,7 +203,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         f"Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
         f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds. "
         "Core GFLOP/s: a 1024² matmul on the run's threads and dtype just before its calibration, whatever ran beside "
-        "it (– where not measured): hosts of one CPU name and flags have differed 2.5× in it.",
+        "it (– where not measured): hosts of one CPU name and flags can differ severalfold in it.",
         "",
         "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 | task 4 | task 5 | overall | s/step | data share | core GFLOP/s | revision |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",

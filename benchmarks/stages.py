@@ -227,10 +227,10 @@ class Run:
 
     def _core_matmul_gflops(self) -> float:
         """This core's 1024² matmul rate now, in the run's dtype and threads (``benchmarks/speed.py``), beside
-        whatever the other cores run: hosts of one CPU model name and flags have differed 2.5x in it, so the
-        report shows it with each row's step counts."""
+        whatever the other cores run: hosts of one CPU model name and flags can differ severalfold in it
+        (``benchmarks/reports/cpu-15m/``), so the report shows it with each row's step counts."""
         cmd = [str(BIN / "python"), "-m", "benchmarks.speed", "--matmul_peak_only", f"--device={self.args.device}",
-               f"--threads={self.args.threads or self.budget.threads}"] + (["--use_amp"] if self.args.use_amp else [])
+               f"--threads={self.args.threads}"] + (["--use_amp"] if self.args.use_amp else [])
         log = self.run_dir / "core_matmul.log"
         run(cmd, log, self.env)
         return json.loads(log.read_text().strip().splitlines()[-1])["matmul_peak_gflops"]
