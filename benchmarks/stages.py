@@ -26,9 +26,13 @@ from benchmarks.datasets import config_name, env_id, split_dataset
 from lerobot_near.datasets.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
-# The two calibration probes' step counts: long enough that the difference of their wall-clocks (about 2 minutes of
-# NEaR at 0.27 s/step) is not dominated by noise.
+# The calibration's probes: a short one that fills torch.compile's cache, then a long one whose own log lines time
+# each phase (T = 1 warm-up, T = 2) over at least PROBE_PHASE_STEPS steps; a phase timed over fewer than
+# PROBE_MIN_WINDOW_S seconds (LeRobot's log stamps whole seconds) falls back to the probes' wall-clock difference.
 PROBE_STEPS = (50, 450)
+PROBE_PHASE_STEPS = 400
+PROBE_LOG_FREQ = 25
+PROBE_MIN_WINDOW_S = 20.0
 # A wall-clock run whose measured rate projects a training time further than this from the budget is corrected
 # (at its first check; at later checkpoints only beyond the second, wider margin).
 STEP_RATE_TOLERANCE = 0.01
@@ -194,16 +198,19 @@ class Run:
 
     # --- stages ---------------------------------------------------------------------------------------------
     def calibrate(self) -> dict | None:
-        """The step count that fills ``budget.train_seconds``, from two short lerobot-train probes with the run's
-        own settings (data, batch, dtype, threads, machine load) of ``PROBE_STEPS`` steps each.
+        """The step count that fills ``budget.train_seconds``, from short lerobot-train probes with the run's own
+        settings (data, batch, dtype, threads, machine load, NEaR's mix of T = 1 and T = 2 steps).
 
-        The steady s/step is the difference of their wall-clocks over the difference of their step counts: the
-        process start, dataset loading and warm-up cost both probes the same and cancel, while every per-step
-        cost (update, loader, EMA, logging) is counted. One probe timed by LeRobot's own log read 0.355 s/step
-        where the run then went at 0.25-0.29 (warm-up included), or 0.056 where it went at 0.06 (overheads
-        outside updt_s/data_s left out). The short probe runs again after the long one and the faster of its two
-        counts: the first probe of a model on a fresh machine also fills torch.compile's on-disk cache, which
-        later starts only read (it once made the short probe as long as the long one).
+        The long probe's own log lines give each phase's steady s/step (every per-step cost counted: update,
+        loader, EMA, logging), the start-up before its first step (process, data, torch.compile) and the one-off
+        compile at NEaR's switch to T = 2; the run's steps then fill what the budget leaves after those two.
+        Wall-clock differences of two probes were the earlier rule: their start-ups differ by seconds (compile-cache
+        reads, process exit), which is a large error against the half minute between a 50- and a 450-step probe of a
+        fast step; the step-rate check then corrected the run after its T = 1 phase, so the run's mix of T = 1 steps
+        was not the recipe's and its learning rate jumped to the new schedule (``benchmarks/reports/cpu-15m/``).
+        The short probe runs first and fills torch.compile's on-disk cache, so the long one starts as the run will.
+        A phase too fast to time from whole-second stamps falls back to the difference rule, with the short probe
+        run again after the long one and the faster of its two counted.
         """
         if not self.budget.train_seconds:
             return None
@@ -211,19 +218,58 @@ class Run:
         if path.exists():
             return json.loads(path.read_text())
         core_gflops = self._core_matmul_gflops()
-        short, long = PROBE_STEPS
-        walls = [self._probe(short, "calibration_short"), self._probe(long, "calibration_long"),
-                 self._probe(short, "calibration_short_again")]
-        s_per_step = (walls[1] - min(walls[0], walls[2])) / (long - short)
-        if s_per_step <= 0:
-            raise RuntimeError(f"calibration of {self.run_dir.name}: the longer probe was not slower ({walls}); "
-                               "the machine's load changed during it: rerun with --rerun=calibrate")  # fmt: skip
-        steps = int(min(self.budget.train_seconds / s_per_step, self.budget.steps[self.method]))
-        calibration = {"probe_steps": [short, long, short], "probe_wall_s": walls, "s_per_step": s_per_step,
-                       "steps": steps, "train_seconds": self.budget.train_seconds,
+        fraction = self.budget.refine_warmup_fraction if self.refine_warmup_steps(PROBE_STEPS[1]) else 0.0
+        short = PROBE_STEPS[0]
+        # each phase of the long probe gets PROBE_PHASE_STEPS steps after the log line that carries its compile
+        phases = [f for f in (fraction, 1.0 - fraction) if f > 0]
+        long = max(PROBE_STEPS[1], *(-(-(PROBE_PHASE_STEPS + 2 * PROBE_LOG_FREQ) // f) for f in phases))
+        long = int(-(-long // PROBE_LOG_FREQ) * PROBE_LOG_FREQ)
+        walls = [self._probe(short, "calibration_short")[0]]
+        wall, started = self._probe(long, "calibration_long", PROBE_LOG_FREQ)
+        walls.append(wall)
+        timed = self._phase_rates(self.run_dir / "calibration_long.log", started, long)
+        calibration = {"probe_steps": [short, long], "probe_wall_s": walls, "train_seconds": self.budget.train_seconds,
                        "core_matmul_gflops": core_gflops}  # fmt: skip
+        if timed is not None:
+            mixed = fraction * timed["s_per_step_t1"] + (1.0 - fraction) * timed["s_per_step_t2"]
+            left = self.budget.train_seconds - timed["startup_s"] - timed["switch_s"]
+            steps = int(max(left, 0.0) / mixed)
+            calibration.update(timed, s_per_step=mixed, method="phase rates from the long probe's log")
+        else:
+            walls.append(self._probe(short, "calibration_short_again")[0])
+            mixed = (walls[1] - min(walls[0], walls[2])) / (long - short)
+            if mixed <= 0:
+                raise RuntimeError(f"calibration of {self.run_dir.name}: the longer probe was not slower ({walls}); "
+                                   "the machine's load changed during it: rerun with --rerun=calibrate")  # fmt: skip
+            steps = int(self.budget.train_seconds / mixed)
+            calibration.update(probe_steps=[short, long, short], s_per_step=mixed,
+                               method="wall-clock difference of the probes")  # fmt: skip
+        calibration["steps"] = int(min(max(steps, 1), self.budget.steps[self.method]))
         write_text_atomic(path, json.dumps(calibration))
         return calibration
+
+    def _phase_rates(self, log: Path, started: float, steps: int) -> dict | None:
+        """From a probe's log lines (every ``PROBE_LOG_FREQ`` steps, stamped to the second): the steady s/step of
+        the T = 1 phase and of the T = 2 phase (each from the first line after the one whose interval holds its
+        compile), the start-up before the first step and the switch's one-off cost. None if a phase is timed over
+        fewer than ``PROBE_MIN_WINDOW_S`` seconds, where whole-second stamps are too coarse."""
+        lf, switch = PROBE_LOG_FREQ, self.refine_warmup_steps(steps)
+        points = parse_train_log(log, lf)
+        t2 = [p for p in points if p["step"] >= switch + lf and p["step"] > lf]
+        t1 = [p for p in points if lf < p["step"] <= switch]
+        windows = [ph[-1]["time"] - ph[0]["time"] if len(ph) >= 2 else 0.0 for ph in ([t1, t2] if switch else [t2])]
+        if min(windows) < PROBE_MIN_WINDOW_S:
+            return None
+        rate2 = steady_rate(t2)
+        rate1 = steady_rate(t1) if switch else rate2
+        first = t1[0] if switch else t2[0]
+        startup = max(first["time"] - started - first["step"] * rate1, 0.0)
+        if switch:
+            at_switch = max((p for p in points if p["step"] <= switch), key=lambda p: p["step"])
+            switch_s = max(t2[0]["time"] - at_switch["time"] - (t2[0]["step"] - at_switch["step"]) * rate2, 0.0)
+        else:
+            switch_s = 0.0
+        return {"s_per_step_t1": rate1, "s_per_step_t2": rate2, "startup_s": startup, "switch_s": switch_s}
 
     def _core_matmul_gflops(self) -> float:
         """This core's 1024² matmul rate now, in the run's dtype and threads (``benchmarks/speed.py``), beside
@@ -235,17 +281,17 @@ class Run:
         run(cmd, log, self.env)
         return json.loads(log.read_text().strip().splitlines()[-1])["matmul_peak_gflops"]
 
-    def _probe(self, steps: int, name: str) -> float:
-        """Wall-clock seconds of a calibration probe: a lerobot-train of `steps` steps (log ``<name>.log``, its
-        output folder removed after)."""
+    def _probe(self, steps: int, name: str, log_freq: int | None = None) -> tuple[float, float]:
+        """A calibration probe: a lerobot-train of `steps` steps (log ``<name>.log``, every ``log_freq`` steps or
+        only at the end; its output folder removed after). Its wall-clock seconds, and the epoch time it began."""
         probe_dir = self.run_dir / name
         if probe_dir.exists():
             shutil.rmtree(probe_dir)
-        start = time.perf_counter()
-        run(self.train_command(steps, probe_dir, steps, steps), self.run_dir / f"{name}.log", self.env)
+        started, start = time.time(), time.perf_counter()
+        run(self.train_command(steps, probe_dir, log_freq or steps, steps), self.run_dir / f"{name}.log", self.env)
         wall = time.perf_counter() - start
         shutil.rmtree(probe_dir)
-        return wall
+        return wall, started
 
     def train(self, steps: int) -> dict:
         path = self.run_dir / "train.json"

@@ -257,35 +257,90 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
             assert budget.samples_per_step(method) == 1024
 
 
-def test_the_calibration_is_not_fooled_by_a_first_probe_that_fills_the_compile_cache(tmp_path, monkeypatch):
-    """On a fresh machine the first probe also compiles (torch.compile's cache is cold): here 30 s more than its
-    later starts, which made the short probe nearly as long as the long one. The repeat of the short probe after
-    the long one is warm, and the rate comes out as the steps' own 0.1 s."""
+def _calibration_run(tmp_path, monkeypatch, probe_log):
+    """A cpu-15m NEaR run whose lerobot-train probes are faked: ``probe_log(steps, log_freq, started)`` returns the
+    probe's wall-clock and writes its log lines; the clock and the commands are recorded."""
     args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
                               tag="")  # fmt: skip
     budget = run_benchmark.BUDGETS["cpu-15m"]
     run = stages.Run("near", "noisy", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "run", args, {})
-    clock, commands = [0.0], []
+    clock, commands = [1_800_000_000.0], []
 
     def fake_run(cmd, log, env):
         if "--matmul_peak_only" in cmd:  # the core's rate, measured first
             assert "--threads=1" in cmd
             log.write_text('{"matmul_peak_gflops": 35.5, "dtype": "torch.float32", "torch_threads": 1}\n')
             return
-        steps = int(next(c for c in cmd if c.startswith("--steps=")).split("=")[1])
-        clock[0] += 20.0 + 0.1 * steps + (30.0 if not commands else 0.0)
+        flag = {c.split("=", 1)[0]: c.split("=", 1)[1] for c in cmd if c.startswith("--")}
+        warmup = int(flag.get("--policy.train_refine_warmup_steps", 0))
+        lines, wall = probe_log(int(flag["--steps"]), int(flag["--log_freq"]), warmup, clock[0], first=not commands)
+        log.write_text("\n".join(lines) + "\n")
+        clock[0] += wall
         commands.append(cmd)
-        Path(next(c for c in cmd if c.startswith("--output_dir=")).split("=", 1)[1]).mkdir(parents=True)
+        Path(flag["--output_dir"]).mkdir(parents=True)
 
     monkeypatch.setattr(stages, "run", fake_run)
     monkeypatch.setattr(stages.time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(stages.time, "time", lambda: clock[0])
     (tmp_path / "run").mkdir()
+    return run, commands
+
+
+def _stamp(t: float) -> str:
+    from datetime import datetime
+
+    return LINE.replace("2026-12-13 10:32:19", datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S"))
+
+
+def test_the_calibration_times_each_phase_from_the_long_probes_own_log_lines(tmp_path, monkeypatch):
+    """A start-up of 40 s (+30 s on the first probe: a cold compile cache), T = 1 steps at 0.06 s, a 10 s compile at
+    the switch, T = 2 steps at 0.09 s, and a process exit that takes 2-8 s. The difference of the probes' wall-clocks
+    would read the start-ups' noise as steps; the long probe's log lines give each rate, and the run's count fills
+    what the budget leaves after the start-up and the switch: (900 - 40 - 10) / (0.06 / 2 + 0.09 / 2) steps."""
+
+    def probe_log(steps, log_freq, warmup, started, first):
+        startup, exit_s = 40.0 + (30.0 if first else 0.0), 2.0 if first else 8.0
+        t, lines = started + startup, []
+        for step in range(1, steps + 1):
+            t += 0.06 if step <= warmup else 0.09
+            t += 10.0 if step == warmup + 1 else 0.0
+            if step % log_freq == 0:
+                lines.append(_stamp(t))
+        return lines, t - started + exit_s
+
+    run, commands = _calibration_run(tmp_path, monkeypatch, probe_log)
     calibration = run.calibrate()
-    assert len(commands) == 3 and calibration["probe_wall_s"] == pytest.approx([55.0, 65.0, 25.0])
-    assert calibration["s_per_step"] == pytest.approx(0.1)
-    assert calibration["steps"] == int(budget.train_seconds / 0.1)
+    # the long probe logs often and trains enough steps of each phase to time it
+    long_cmd = commands[1]
+    assert "--log_freq=25" in long_cmd and "--steps=900" in long_cmd
+    assert "--policy.train_refine_warmup_steps=450" in long_cmd
+    assert len(commands) == 2 and calibration["method"] == "phase rates from the long probe's log"
+    assert calibration["s_per_step_t1"] == pytest.approx(0.06, rel=0.05)
+    assert calibration["s_per_step_t2"] == pytest.approx(0.09, rel=0.05)
+    assert calibration["startup_s"] == pytest.approx(40.0, abs=2.0)
+    assert calibration["switch_s"] == pytest.approx(10.0, abs=2.0)
+    assert calibration["steps"] == pytest.approx((900 - 40 - 10) / 0.075, rel=0.04)
+    # what the wall-clock difference would have said here: far off
+    difference = (calibration["probe_wall_s"][1] - calibration["probe_wall_s"][0]) / (900 - 50)
+    assert abs(900 / difference / calibration["steps"] - 1) > 0.1
     assert calibration["core_matmul_gflops"] == 35.5
     assert not any(p.is_dir() for p in (tmp_path / "run").iterdir())  # the probes' folders are gone, their logs kept
+
+
+def test_a_step_too_fast_for_whole_second_stamps_falls_back_to_the_probes_wall_clocks(tmp_path, monkeypatch):
+    """0.01 s steps: a phase lasts a few seconds, too short to time from LeRobot's stamps. The short probe runs again
+    after the long one, and the first start's cold compile cache (30 s) does not enter the rate."""
+
+    def probe_log(steps, log_freq, warmup, started, first):
+        wall = 20.0 + 0.01 * steps + (30.0 if first else 0.0)
+        return [_stamp(started + 20.0 + 0.01 * s) for s in range(log_freq, steps + 1, log_freq)], wall
+
+    run, commands = _calibration_run(tmp_path, monkeypatch, probe_log)
+    calibration = run.calibrate()
+    assert len(commands) == 3 and calibration["method"] == "wall-clock difference of the probes"
+    assert calibration["probe_wall_s"] == pytest.approx([50.5, 29.0, 20.5])
+    assert calibration["s_per_step"] == pytest.approx(0.01)
+    assert calibration["steps"] == min(int(900 / 0.01), run_benchmark.BUDGETS["cpu-15m"].steps["near"])
 
 
 def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
