@@ -146,8 +146,9 @@ class Run:
         s/step from LeRobot's own log lines (this attempt's, from its first line's timestamp on, so start-up and
         warm-up stay out) projects the run's total training time. Within tolerance of the budget
         (``STEP_RATE_TOLERANCE`` at the run's first check, ``STEP_RATE_RECHECK_TOLERANCE`` later, so noise does
-        not restart it) it lets the run go on; otherwise it returns the step count that fills the budget at that
-        rate, and the stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate schedule for
+        not restart it) it lets the run go on; so it does when the run is short of the budget by less than a
+        restart's start-up would cost, since a resume would then end on time with fewer steps than the run has;
+        otherwise it returns the step count that fills the budget at that rate, and the stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate schedule for
         the new ``--steps``, so it still ends at the last step). The calibration's probes ran beside whatever the
         other core was doing then, and a neighbour's load can change within the run: this measures the run itself.
         """
@@ -191,8 +192,13 @@ class Run:
             if abs(projected / budget - 1) <= tolerance:
                 return None
             left = budget - spent - (time.time() - attempt["start"]) - startup
-            record["corrected_steps"] = checkpoint + max(int(left / rate), 1)
-            return record["corrected_steps"]
+            corrected = checkpoint + max(int(left / rate), 1)
+            if projected < budget and corrected <= attempt["steps"]:
+                # short of the budget by less than a restart's start-up: resuming would end on time with fewer steps
+                record["restart_steps"] = corrected
+                return None
+            record["corrected_steps"] = corrected
+            return corrected
 
         return check
 

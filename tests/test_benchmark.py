@@ -412,6 +412,15 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
     # 10 + 120 + 100 s so far, 200 steps left at 0.5 s: 330 s, below the 450 s budget, so the run gets more steps
     assert record["projected_s"] == pytest.approx(330, abs=10)
     assert corrected == record["corrected_steps"] == pytest.approx(800 + (450 - 240 - 10) / 0.5, abs=10)  # 200 s left
+    # a run 3 % short of a 340 s budget: a restart would cost its 10 s start-up again and leave fewer steps (980) than
+    # it has (1000), so it goes on and ends early instead
+    short_of = stages.Run("near", "play", 0, replace(budget, train_seconds=340.0), ("x", tmp_path), tmp_path / "run",
+                          argparse.Namespace(), {})  # fmt: skip
+    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
+    assert short_of._step_rate_check(attempts, log_freq)() is None
+    (record,) = attempts[0]["step_rate_checks"]
+    assert record["projected_s"] == pytest.approx(330, abs=10) and "corrected_steps" not in record
+    assert record["restart_steps"] == pytest.approx(800 + (340 - 240 - 10) / 0.5, abs=10)
 
 
 @pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900",
