@@ -13,6 +13,7 @@ them all: a stage whose output file exists is done (``--rerun=<stage>`` deletes 
 from __future__ import annotations
 
 import json
+import math
 import resource
 import shutil
 import time
@@ -82,6 +83,11 @@ def steady_rate(points: list[dict]) -> float | None:
     return (points[-1]["time"] - points[0]["time"]) / (points[-1]["step"] - points[0]["step"])
 
 
+def start_up(first: dict, started: float, from_step: int, rate: float) -> float:
+    """Seconds from a process's start to its first step: the first log line's time less its steps at ``rate``."""
+    return max(first["time"] - started - (first["step"] - from_step) * rate, 0.0)
+
+
 def save_frequency(steps: int, checkpoints: int) -> int:
     """LeRobot saves every ``save_freq`` steps and at the last one; rounding up makes the last periodic save the
     final step itself, so a run leaves ``checkpoints`` checkpoints, not an extra near-duplicate just before the end."""
@@ -148,8 +154,9 @@ class Run:
         (``STEP_RATE_TOLERANCE`` at the run's first check, ``STEP_RATE_RECHECK_TOLERANCE`` later, so noise does
         not restart it) it lets the run go on; so it does when the run is short of the budget by less than a
         restart's start-up would cost, since a resume would then end on time with fewer steps than the run has;
-        otherwise it returns the step count that fills the budget at that rate, and the stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate schedule for
-        the new ``--steps``, so it still ends at the last step). The calibration's probes ran beside whatever the
+        otherwise it returns the step count that fills the budget at that rate, and the stage resumes from the
+        checkpoint with it (LeRobot rebuilds the learning-rate schedule for the new ``--steps``, so it still ends at
+        the last step). The calibration's probes ran beside whatever the
         other core was doing then, and a neighbour's load can change within the run: this measures the run itself.
         """
         attempt, budget = attempts[-1], self.budget.train_seconds
@@ -184,7 +191,7 @@ class Run:
                 records.append({"at_step": checkpoint, "skipped": "too few log lines before it"})
                 return None
             start_rate = steady_rate(before) or rate
-            startup = max(points[0]["time"] - attempt["start"] - (points[0]["step"] - start_step) * start_rate, 0.0)
+            startup = start_up(points[0], attempt["start"], start_step, start_rate)
             projected = spent + points[-1]["time"] - attempt["start"] + (attempt["steps"] - points[-1]["step"]) * rate
             record = {"at_step": checkpoint, "s_per_step": rate, "startup_s": startup, "projected_s": projected}
             records.append(record)
@@ -226,10 +233,10 @@ class Run:
         core_gflops = self._core_matmul_gflops()
         fraction = self.budget.refine_warmup_fraction if self.refine_warmup_steps(PROBE_STEPS[1]) else 0.0
         short = PROBE_STEPS[0]
-        # each phase of the long probe gets PROBE_PHASE_STEPS steps after the log line that carries its compile
-        phases = [f for f in (fraction, 1.0 - fraction) if f > 0]
-        long = max(PROBE_STEPS[1], *(-(-(PROBE_PHASE_STEPS + 2 * PROBE_LOG_FREQ) // f) for f in phases))
-        long = int(-(-long // PROBE_LOG_FREQ) * PROBE_LOG_FREQ)
+        # the shorter phase of the long probe gets PROBE_PHASE_STEPS timed steps, in whole log intervals
+        share = min(fraction, 1.0 - fraction) if fraction else 1.0
+        intervals = math.ceil(max(PROBE_STEPS[1], (PROBE_PHASE_STEPS + 2 * PROBE_LOG_FREQ) / share) / PROBE_LOG_FREQ)
+        long = intervals * PROBE_LOG_FREQ
         walls = [self._probe(short, "calibration_short")[0]]
         wall, started = self._probe(long, "calibration_long", PROBE_LOG_FREQ)
         walls.append(wall)
@@ -256,25 +263,20 @@ class Run:
 
     def _phase_rates(self, log: Path, started: float, steps: int) -> dict | None:
         """From a probe's log lines (every ``PROBE_LOG_FREQ`` steps, stamped to the second): the steady s/step of
-        the T = 1 phase and of the T = 2 phase (each from the first line after the one whose interval holds its
+        the T = 1 phase and of the T = 2 phase (each from its first line, which closes the interval that holds its
         compile), the start-up before the first step and the switch's one-off cost. None if a phase is timed over
         fewer than ``PROBE_MIN_WINDOW_S`` seconds, where whole-second stamps are too coarse."""
-        lf, switch = PROBE_LOG_FREQ, self.refine_warmup_steps(steps)
-        points = parse_train_log(log, lf)
-        t2 = [p for p in points if p["step"] >= switch + lf and p["step"] > lf]
-        t1 = [p for p in points if lf < p["step"] <= switch]
-        windows = [ph[-1]["time"] - ph[0]["time"] if len(ph) >= 2 else 0.0 for ph in ([t1, t2] if switch else [t2])]
-        if min(windows) < PROBE_MIN_WINDOW_S:
+        switch = self.refine_warmup_steps(steps)
+        points = parse_train_log(log, PROBE_LOG_FREQ)
+        # a phase's first line closes the interval that holds its compile, so its steady rate starts there
+        t1, t2 = [p for p in points if p["step"] <= switch], [p for p in points if p["step"] > switch]
+        phases = [t1, t2] if switch else [t2]
+        if min((ph[-1]["time"] - ph[0]["time"]) if len(ph) >= 2 else 0.0 for ph in phases) < PROBE_MIN_WINDOW_S:
             return None
         rate2 = steady_rate(t2)
         rate1 = steady_rate(t1) if switch else rate2
-        first = t1[0] if switch else t2[0]
-        startup = max(first["time"] - started - first["step"] * rate1, 0.0)
-        if switch:
-            at_switch = max((p for p in points if p["step"] <= switch), key=lambda p: p["step"])
-            switch_s = max(t2[0]["time"] - at_switch["time"] - (t2[0]["step"] - at_switch["step"]) * rate2, 0.0)
-        else:
-            switch_s = 0.0
+        startup = start_up(points[0], started, 0, rate1)
+        switch_s = max(t2[0]["time"] - t1[-1]["time"] - (t2[0]["step"] - t1[-1]["step"]) * rate2, 0.0) if switch else 0.0
         return {"s_per_step_t1": rate1, "s_per_step_t2": rate2, "startup_s": startup, "switch_s": switch_s}
 
     def _core_matmul_gflops(self) -> float:
