@@ -154,10 +154,12 @@ class Run:
         (``STEP_RATE_TOLERANCE`` at the run's first check, ``STEP_RATE_RECHECK_TOLERANCE`` later, so noise does
         not restart it) it lets the run go on; so it does when the run is short of the budget by less than a
         restart's start-up would cost, since a resume would then end on time with fewer steps than the run has;
-        otherwise it returns the step count that fills the budget at that rate, and the stage resumes from the
-        checkpoint with it (LeRobot rebuilds the learning-rate schedule for the new ``--steps``, so it still ends at
-        the last step). The calibration's probes ran beside whatever the
-        other core was doing then, and a neighbour's load can change within the run: this measures the run itself.
+        when it is over the budget and a restart's start-up would use up what is left, it returns the checkpoint's
+        own step and the run ends there (its learning rate short of the schedule's end: one more step would not
+        anneal it, only overrun); otherwise it returns the step count that fills the budget at that rate, and the
+        stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate schedule for the new
+        ``--steps``, so it still ends at the last step). The calibration's probes ran beside whatever the other core
+        was doing then, and a neighbour's load can change within the run: this measures the run itself.
         """
         attempt, budget = attempts[-1], self.budget.train_seconds
         spent = sum(a["end"] - a["start"] for a in attempts[:-1])
@@ -199,6 +201,10 @@ class Run:
             if abs(projected / budget - 1) <= tolerance:
                 return None
             left = budget - spent - (time.time() - attempt["start"]) - startup
+            if projected > budget and left < rate:
+                # over budget, and a restart's start-up would use up what is left: a resume could only overrun
+                record["stopped_at"] = checkpoint
+                return checkpoint
             corrected = checkpoint + max(int(left / rate), 1)
             if projected < budget and corrected <= attempt["steps"]:
                 # short of the budget by less than a restart's start-up: resuming would end on time with fewer steps
@@ -339,6 +345,9 @@ class Run:
             attempts[-1]["end"] = time.time()
             write_text_atomic(attempts_path, json.dumps(attempts))
             if corrected is None:
+                break
+            if corrected == max(checkpoints(train_dir)):  # the budget is spent at this checkpoint: the run ends here
+                steps = corrected
                 break
             # stopped just after a checkpoint, whose step count did not fit the budget: resume it with one that does
             steps, resumed_from = corrected, max(checkpoints(train_dir))

@@ -421,6 +421,36 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
     (record,) = attempts[0]["step_rate_checks"]
     assert record["projected_s"] == pytest.approx(330, abs=10) and "corrected_steps" not in record
     assert record["restart_steps"] == pytest.approx(800 + (340 - 240 - 10) / 0.5, abs=10)
+    # a run over a 250 s budget at step 800 with its 10 s start-up the only time left: it ends at that checkpoint,
+    # where a resume would only pay the start-up again for at most a step
+    spent = stages.Run("near", "play", 0, replace(budget, train_seconds=250.0), ("x", tmp_path), tmp_path / "run",
+                       argparse.Namespace(), {})  # fmt: skip
+    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
+    assert spent._step_rate_check(attempts, log_freq)() == 800
+    (record,) = attempts[0]["step_rate_checks"]
+    assert record["stopped_at"] == 800 and record["projected_s"] > 250 and "corrected_steps" not in record
+
+
+def test_a_run_the_step_rate_check_ends_at_a_checkpoint_is_not_resumed(tmp_path, monkeypatch):
+    """The watch's verdict "this checkpoint": the stage records that step as the run's, with one attempt."""
+    budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=60.0)
+    args = argparse.Namespace(device="cpu", use_amp=False, train_args=[])
+    run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {})
+    commands = []
+
+    def fake_run(cmd, log, env=None, watch=None):
+        commands.append(cmd)
+        log.write_text(LINE + "\n")
+        ckpt = run.run_dir / "train" / "checkpoints" / "000040"
+        (ckpt / "pretrained_model").mkdir(parents=True)
+        (ckpt / "pretrained_model" / "train_config.json").write_text("{}")
+        (ckpt.parent / "last").symlink_to(ckpt.name)
+        return 40  # what the watch returns when the budget is spent at step 40
+
+    monkeypatch.setattr(stages, "run", fake_run)
+    record = run.train(100)
+    assert len(commands) == 1 and record["steps"] == 40 and record["resumed"] == 0
+    assert json.loads((run.run_dir / "train.json").read_text())["steps"] == 40
 
 
 @pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900",
@@ -576,7 +606,9 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     for before, after in zip(attempts[1:], attempts[2:], strict=False):
         assert after["resumed_from"] == before["step_rate_checks"][-1]["at_step"]
         assert after["steps"] == before["step_rate_checks"][-1]["corrected_steps"]
-    assert record["steps"] == attempts[-1]["steps"]
+    # a run over budget at a checkpoint with no time left after a restart's start-up ends there, unannealed
+    stops = [c["stopped_at"] for a in attempts for c in a.get("step_rate_checks", []) if "stopped_at" in c]
+    assert record["steps"] == (stops[-1] if stops else attempts[-1]["steps"])
     assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["attempts"]
     assert max(common.checkpoints(run.run_dir / "train")) == record["steps"]
     assert record["log"][-1]["step"] <= record["steps"] and all(  # one log line per step count, no repeats
@@ -584,7 +616,8 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     state = run.last_checkpoint.parent / "training_state"
     scheduler = json.loads((state / "scheduler_state.json").read_text())
     assert scheduler["last_epoch"] == record["steps"]
-    assert scheduler["_last_lr"][0] == pytest.approx(NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3)
+    if not stops:
+        assert scheduler["_last_lr"][0] == pytest.approx(NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3)
     assert int(NEaRPolicy.from_pretrained(run.last_checkpoint).ema_updates) == record["steps"]
 
 
