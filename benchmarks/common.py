@@ -27,11 +27,13 @@ MALLOC_REUSE = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_
 
 def subprocess_env(threads: int = 0) -> dict:
     """The environment of every command the benchmark runs: headless GL, offline hub, no wandb, malloc that
-    reuses freed memory (the user's own settings win)."""
+    reuses freed memory (the user's own settings win); with ``threads``, that many for torch and its compiler."""
     env = {**MALLOC_REUSE, **os.environ}
     env.update(MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
     if threads:
-        env["OMP_NUM_THREADS"] = str(threads)
+        # torch.compile's inductor compiles in a pool of one worker per core by default: a run on one core would
+        # compile on the neighbour's too, and slow it (or its calibration probe) while it does
+        env.update(OMP_NUM_THREADS=str(threads), TORCHINDUCTOR_COMPILE_THREADS=str(threads))
     return env
 
 

@@ -628,3 +628,11 @@ def test_the_inference_sweep_evaluates_on_the_env_a_checkpoint_was_trained_for(t
     assert trained_env_task(tmp_path) == "scene-play-v0"
     (tmp_path / "train_config.json").unlink()  # a checkpoint saved outside lerobot-train: cube-single, as before
     assert trained_env_task(tmp_path) == "cube-single-v0"
+
+
+def test_the_benchmarks_commands_keep_torch_and_its_compiler_to_the_budgets_threads(monkeypatch):
+    """One core per run: torch's threads and inductor's compile workers alike; malloc's settings stay the user's."""
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1")
+    env = common.subprocess_env(1)
+    assert env["OMP_NUM_THREADS"] == env["TORCHINDUCTOR_COMPILE_THREADS"] == "1"
+    assert env["MALLOC_TRIM_THRESHOLD_"] == "1" and env["MALLOC_MMAP_THRESHOLD_"] == str(64 * 2**20)
