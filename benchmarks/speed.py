@@ -254,6 +254,8 @@ def main():
         print(json.dumps(result, indent=1))
         return
     result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))
+    if args.profile:  # before the planner's shapes and the FLOP count's dispatch mode reach the compiled gradient
+        result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
     if args.flops:
         flops = count_training_flops(policy, args.batch_size, args.device, args.use_amp)
@@ -261,8 +263,6 @@ def main():
         achieved = flops / result["train_s_per_step"] / 1e9
         result.update(train_gflop_per_step=flops / 1e9, train_gflops_achieved=achieved, matmul_peak_gflops=peak,
                       fraction_of_peak=achieved / peak)  # fmt: skip
-    if args.profile:
-        result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     print(json.dumps(result, indent=1))
 
 
