@@ -66,7 +66,9 @@ def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_a
 
     policy.train()
     batch = training_batch(policy, batch_size, device)
-    with Counter() as counter:
+    # eager under the counter: compiling the gradient inside a dispatch mode left it running eager for the rest of
+    # the process (a later --profile then timed ~350 eager ops a step instead of the compiled graphs)
+    with torch.compiler.set_stance("force_eager"), Counter() as counter:
         with autocast(device, use_amp):
             loss, _ = policy.forward(batch)
         loss.backward()
@@ -254,8 +256,6 @@ def main():
         print(json.dumps(result, indent=1))
         return
     result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))
-    if args.profile:  # before the planner's shapes and the FLOP count's dispatch mode reach the compiled gradient
-        result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
     if args.flops:
         flops = count_training_flops(policy, args.batch_size, args.device, args.use_amp)
@@ -263,6 +263,8 @@ def main():
         achieved = flops / result["train_s_per_step"] / 1e9
         result.update(train_gflop_per_step=flops / 1e9, train_gflops_achieved=achieved, matmul_peak_gflops=peak,
                       fraction_of_peak=achieved / peak)  # fmt: skip
+    if args.profile:
+        result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     print(json.dumps(result, indent=1))
 
 

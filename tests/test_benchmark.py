@@ -636,3 +636,26 @@ def test_the_benchmarks_commands_keep_torch_and_its_compiler_to_the_budgets_thre
     env = common.subprocess_env(1)
     assert env["OMP_NUM_THREADS"] == env["TORCHINDUCTOR_COMPILE_THREADS"] == "1"
     assert env["MALLOC_TRIM_THRESHOLD_"] == "1" and env["MALLOC_MMAP_THRESHOLD_"] == str(64 * 2**20)
+
+
+@pytest.mark.slow
+def test_counting_a_steps_flops_leaves_its_compiled_gradient_compiled():
+    """The FLOP count runs the step eager under its dispatch mode; the steps after it still run the compiled graphs
+    (they ran ~350 eager ops instead once the gradient had been compiled inside the mode)."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    from benchmarks import speed
+
+    policy = speed.build_policy({"energy_grad": "compiled", "dim_model": 16, "n_layers": 1, "n_heads": 2}, "cpu")
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3)
+
+    def compiled_graph_calls() -> int:
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            speed.training_step(policy, opt, 4, "cpu", False)
+        return sum(e.count for e in prof.key_averages() if "CompiledFxGraph" in e.key)
+
+    speed.training_step(policy, opt, 4, "cpu", False)
+    before = compiled_graph_calls()
+    assert before > 0 and speed.count_training_flops(policy, 4, "cpu", False) > 0
+    assert compiled_graph_calls() == before
