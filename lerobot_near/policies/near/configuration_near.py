@@ -132,7 +132,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # "scalar": E = sum_k w . h_k with a zero-initialised head (EBT style; needs a large eta).
     energy_head: str = "ae"
     dim_model: int = 128
-    n_layers: int = 4
+    # The shipped recipe: 2 layers at lr 1e-3 beat 4 at 3e-4 on cube-single for the same hour (benchmarks/reports/).
+    n_layers: int = 2
     n_heads: int = 4
     dim_feedforward: int = 512
     dropout: float = 0.0
@@ -202,7 +203,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # (state_std_floor, optimizer_lr/betas and push_to_hub=False come from MemoryFedPolicyConfig.)
+    # (state_std_floor, optimizer_betas and push_to_hub=False come from MemoryFedPolicyConfig.)
+    optimizer_lr: float = 1e-3
 
     # --- Optimizer / scheduler presets (used unless --use_policy_training_preset=false) ---------------
     # AdamW with clipping, cosine decay after a warm-up (the second-order step's gradients are spiky early).
