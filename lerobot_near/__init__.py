@@ -5,7 +5,7 @@ and the baselines ``gcbc`` and ``gciql``), the processor steps their checkpoints
 ``ogbench`` env config.
 
     core/       the goal-conditioned contract all policies share
-    policies/   near/, gcbc/, gciql/ (and ogbench_common/, what the two baselines share)
+    policies/   near/, near_graph/ (NEaR under a far-goal graph), gcbc/, gciql/ (and ogbench_common/, what the two baselines share)
     envs/       --env.type=ogbench
     datasets/   lerobot-near-collect / lerobot-near-convert
 """
@@ -16,13 +16,19 @@ from lerobot_near.core.processor import (
     make_goal_conditioned_pre_post_processors,  # registers the shared steps
 )
 from lerobot_near.envs import OGBenchEnvConfig  # registers env type "ogbench"
-from lerobot_near.policies import GCBCConfig, GCIQLConfig, NEaRConfig  # registers "near", "gcbc", "gciql"
+from lerobot_near.policies import (  # registers "near", "near_graph", "gcbc", "gciql"
+    GCBCConfig,
+    GCIQLConfig,
+    NEaRConfig,
+    NEaRGraphConfig,
+)
 from lerobot_near.policies.near import make_near_pre_post_processors
 
 __all__ = [
     "GCBCConfig",
     "GCIQLConfig",
     "NEaRConfig",
+    "NEaRGraphConfig",
     "OGBenchEnvConfig",
     "make_goal_conditioned_pre_post_processors",
     "make_near_pre_post_processors",

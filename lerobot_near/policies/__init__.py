@@ -1,4 +1,4 @@
-"""The policies this plugin registers with LeRobot: ``near`` and OGBench's goal-conditioned baselines
+"""The policies this plugin registers with LeRobot: ``near``, ``near_graph`` (NEaR under a far-goal graph) and OGBench's goal-conditioned baselines
 ``gcbc`` and ``gciql``, for side-by-side runs. Each lives in its own package (``configuration_*``,
 ``modeling_*``, ``processor_*``); all of them stand on ``lerobot_near.core``.
 """
@@ -6,12 +6,15 @@
 from lerobot_near.policies.gcbc import GCBCConfig, make_gcbc_pre_post_processors
 from lerobot_near.policies.gciql import GCIQLConfig, make_gciql_pre_post_processors
 from lerobot_near.policies.near import NEaRConfig, make_near_pre_post_processors
+from lerobot_near.policies.near_graph import NEaRGraphConfig, make_near_graph_pre_post_processors
 
 __all__ = [
     "GCBCConfig",
     "GCIQLConfig",
     "NEaRConfig",
+    "NEaRGraphConfig",
     "make_gcbc_pre_post_processors",
     "make_gciql_pre_post_processors",
+    "make_near_graph_pre_post_processors",
     "make_near_pre_post_processors",
 ]

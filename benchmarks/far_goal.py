@@ -1,0 +1,161 @@
+"""Go/no-go numbers for the far-goal layer (policies/near_graph) on one near_graph checkpoint.
+
+    python -m benchmarks.far_goal --policy_path=<near_graph folder> --task=puzzle-3x3-play-v0 \\
+        --val_root=<data>/lerobot/puzzle-3x3-play-1000ep-val --n_episodes=10 --out=benchmarks/reports/cpu-1h/far_goal/x.json
+
+1. The graph as a distance: Spearman correlation of its cost-to-go with the true steps between two frames of one
+   held-out episode (and the share of such pairs it has no path for).
+2. Rollouts on OGBench's five tasks through LeRobot's own ``rollout`` (lerobot-eval's): success, and how often
+   NEaR reaches the subgoal it is handed (a subgoal counts as reached when a later call starts in its node),
+   and the planning time per replanning call, the subgoal choice included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def graph_spearman(policy, pre_stats: dict, val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0) -> dict:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.utils.constants import OBS_STATE
+    from scipy.stats import spearmanr
+
+    from lerobot_near.core.processor import feature_normalizer
+    from lerobot_near.core.state_memory import StateMemory
+
+    cfg = policy.config
+    memory = StateMemory.from_dataset_meta(LeRobotDatasetMetadata(repo_id=f"local/{Path(val_root).name}", root=val_root))
+    normalize = feature_normalizer(pre_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
+    values = normalize(memory.states)[:, cfg.goal_dims].numpy()
+    nodes = policy.graph.node_of(values)
+    rng = np.random.default_rng(seed)
+    start = rng.integers(0, len(values), pairs)
+    gap = rng.integers(1, max_gap + 1, pairs)
+    end = np.minimum(start + gap, memory.episode_end.numpy()[start] - 1)
+    keep = end > start
+    start, end = start[keep], end[keep]
+    cost = np.array([policy.graph.to_goal(int(nodes[b]))[0][nodes[a]] for a, b in zip(start, end, strict=True)])
+    finite = np.isfinite(cost)
+    rho = spearmanr(cost[finite], end[finite] - start[finite]).statistic if finite.sum() > 2 else float("nan")
+    return {"pairs": int(len(cost)), "no_path": float(1 - finite.mean()), "spearman": float(rho), "max_gap": max_gap}
+
+
+def subgoal_reach(plan_log: list[dict], row: int, n_calls: int) -> tuple[int, int]:
+    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls."""
+    handed = reached = 0
+    calls = plan_log[:n_calls]
+    for i, call in enumerate(calls):
+        sub = int(call["subgoal_node"][row])
+        if sub < 0 or (i > 0 and int(calls[i - 1]["subgoal_node"][row]) == sub):
+            continue  # the goal itself, or the same subgoal as the call before
+        handed += 1
+        reached += any(int(later["node"][row]) == sub for later in calls[i + 1 :])
+    return handed, reached
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy_path", required=True)
+    p.add_argument("--task", required=True, help="OGBench env, e.g. puzzle-3x3-play-v0")
+    p.add_argument("--val_root", default=None, help="the held-out split (LeRobotDataset folder) for the distance check")
+    p.add_argument("--n_episodes", type=int, default=10, help="per task")
+    p.add_argument("--batch_size", type=int, default=5)
+    p.add_argument("--task_ids", default="1,2,3,4,5")
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--policy_overrides", default="", help="comma-separated field=value (json values), e.g. graph_reach_steps=60")
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+
+    from lerobot.envs import make_env_pre_post_processors
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import rollout
+    from lerobot.utils.random_utils import set_seed
+
+    import lerobot_near  # noqa: F401
+    from lerobot_near.envs import OGBenchEnvConfig
+    from lerobot_near.policies.near_graph.build import checkpoint_state_stats
+
+    policy = get_policy_class("near_graph").from_pretrained(args.policy_path).eval()
+    for item in filter(None, args.policy_overrides.split(",")):
+        key, value = item.split("=", 1)
+        setattr(policy.config, key, json.loads(value))
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=args.policy_path)
+    result = {"policy_path": args.policy_path, "task": args.task, "overrides": args.policy_overrides,
+              "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
+              "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges,
+                        "reach_steps": policy.config.graph_reach_steps}}  # fmt: skip
+    if args.val_root:
+        result["distance"] = graph_spearman(policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root)
+        print("distance", result["distance"], flush=True)
+
+    plan_s, choose_s = [], []
+    make_plan, choose = policy._make_plan, policy.subgoals
+
+    def timed(fn, sink):
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            sink.append(time.perf_counter() - t)
+            return out
+
+        return wrapper
+
+    policy._make_plan, policy.subgoals = timed(make_plan, plan_s), timed(choose, choose_s)
+    task_ids = [int(t) for t in args.task_ids.split(",")]
+    env_cfg = OGBenchEnvConfig(task=args.task, task_ids=task_ids, render_goal=False, video=False)
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)
+    per_task, started = {}, time.perf_counter()
+    for _, tasks in env_cfg.create_envs(n_envs=args.batch_size, use_async_envs=False).items():
+        for task_id, env in tasks.items():
+            stats = {"success": [], "handed": 0, "reached": 0, "length": []}
+            for first in range(0, args.n_episodes, args.batch_size):
+                seeds = [args.seed + first + i for i in range(args.batch_size)]
+                set_seed(seeds[0])
+                with torch.no_grad():
+                    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=seeds)
+                done = out["done"]
+                for row in range(min(args.batch_size, args.n_episodes - first)):
+                    steps = int(done[row].float().argmax()) + 1 if done[row].any() else int(done.shape[1])
+                    n_calls = sum(1 for c in policy.plan_log if c["step"] < steps)
+                    h, r = subgoal_reach(policy.plan_log, row, n_calls)
+                    stats["handed"] += h
+                    stats["reached"] += r
+                    stats["success"].append(bool(out["success"][row].any()))
+                    stats["length"].append(steps)
+            env.close()
+            per_task[int(task_id)] = {
+                "success": 100 * float(np.mean(stats["success"])), "episodes": len(stats["success"]),
+                "subgoals_handed": stats["handed"],
+                "subgoal_reach_rate": stats["reached"] / stats["handed"] if stats["handed"] else None,
+                "median_length": float(np.median(stats["length"])),
+            }  # fmt: skip
+            print(task_id, per_task[int(task_id)], flush=True)
+    handed = sum(t["subgoals_handed"] for t in per_task.values())
+    reached = sum((t["subgoal_reach_rate"] or 0) * t["subgoals_handed"] for t in per_task.values())
+    result.update(per_task=per_task, overall=float(np.mean([t["success"] for t in per_task.values()])),
+                  subgoal_reach_rate=reached / handed if handed else None, eval_s=time.perf_counter() - started,
+                  plan_ms_per_call=1000 * float(np.mean(plan_s)) if plan_s else None,
+                  subgoal_ms_per_call=1000 * float(np.mean(choose_s)) if choose_s else None,
+                  batch_size=args.batch_size)  # fmt: skip
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=1))
+    print(json.dumps({k: v for k, v in result.items() if k != "per_task"}))
+    return result
+
+
+def _cpu_model() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,138 @@
+"""``lerobot-near-graph``: put the far-goal graph above a trained NEaR checkpoint, as a ``near_graph`` checkpoint.
+
+The graph is read off the dataset the checkpoint was trained on, in the normalized units of the checkpoint's
+own preprocessor; NEaR's weights are copied unchanged. The output folder loads with
+``lerobot-eval --policy.path=<output_dir>`` (or a hub id once uploaded), with no dataset at hand.
+
+    lerobot-near-graph --policy_path=<run>/checkpoints/last/pretrained_model \\
+        --dataset_root=<data>/lerobot/puzzle-3x3-play-1000ep --output_dir=outputs/near_graph/puzzle-3x3-play
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import torch
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_near.core.errors import CheckpointError, ConfigError
+from lerobot_near.datasets.atomic import atomic_outputs
+from lerobot_near.datasets.cli import run_cli
+
+TRAIN_CONFIG = "train_config.json"
+
+
+@dataclass
+class BuildGraphConfig:
+    # The trained NEaR checkpoint folder (…/checkpoints/last/pretrained_model).
+    policy_path: str | None = None
+    # The LeRobotDataset it was trained on (a folder); its repo id (default: the folder's name, local/<name>).
+    dataset_root: str | None = None
+    dataset_repo_id: str | None = None
+    # The near_graph checkpoint folder to write.
+    output_dir: str | None = None
+    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps.
+    graph_cell_radii: float = 1.0
+    graph_reach_steps: float = 120.0
+    # Replace an existing output folder (only a near_graph checkpoint this tool wrote).
+    overwrite: bool = False
+
+    def __post_init__(self):
+        missing = [f"--{k}" for k in ("policy_path", "dataset_root", "output_dir") if getattr(self, k) is None]
+        if missing:
+            raise ConfigError(f"lerobot-near-graph needs {', '.join(missing)}.")
+
+
+def is_graph_checkpoint(path: Path) -> bool:
+    config = path / "config.json"
+    return config.is_file() and json.loads(config.read_text()).get("type") == "near_graph"
+
+
+def checkpoint_state_stats(policy_path: str, config) -> dict:
+    """The checkpoint's own normalizer stats for the state (what planning normalizes with)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    pre, _ = make_pre_post_processors(config, pretrained_path=policy_path)
+    for step in pre.steps:
+        stats = getattr(step, "stats", None) or {}
+        if OBS_STATE in stats:
+            return {OBS_STATE: {k: torch.as_tensor(v, dtype=torch.float32) for k, v in stats[OBS_STATE].items()}}
+    raise CheckpointError(f"{policy_path} has no state normalizer stats in its preprocessor: is it a NEaR checkpoint?")
+
+
+def check_same_data(checkpoint_stats: dict, dataset_stats: dict, dataset_root: str, policy_path: str) -> None:
+    """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer."""
+    ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
+    for key in ("mean", "std"):
+        if key in ours and key in theirs:
+            a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
+            if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
+                raise ConfigError(
+                    f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs from "
+                    "the checkpoint's normalizer): give the training dataset's folder as --dataset_root."
+                )
+
+
+def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from safetensors.torch import load_model
+
+    from lerobot_near.policies.near.configuration_near import NEaRConfig
+    from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+    from lerobot_near.policies.near_graph.modeling_near_graph import NEaRGraphPolicy
+
+    src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
+    if not (src / "config.json").is_file() or not (src / "model.safetensors").is_file():
+        raise CheckpointError(
+            f"{src} is no checkpoint folder (config.json and model.safetensors): pass the trained NEaR run's "
+            "…/checkpoints/last/pretrained_model folder (download a hub checkpoint first)."
+        )
+    near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
+    if type(near_cfg) is not NEaRConfig:
+        raise CheckpointError(f"{cfg.policy_path} is a {near_cfg.type!r} checkpoint; lerobot-near-graph takes a 'near' one.")
+    root = Path(cfg.dataset_root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobotDataset folder (no meta/info.json): give --dataset_root.")
+    meta = LeRobotDatasetMetadata(repo_id=cfg.dataset_repo_id or f"local/{root.name}", root=root)
+    stats = checkpoint_state_stats(cfg.policy_path, near_cfg)
+    check_same_data(stats, meta.stats, cfg.dataset_root, cfg.policy_path)
+    values = {f.name: getattr(near_cfg, f.name) for f in fields(NEaRConfig) if f.init}
+    graph_cfg = NEaRGraphConfig(**values, graph_cell_radii=cfg.graph_cell_radii, graph_reach_steps=cfg.graph_reach_steps)
+    graph_cfg.set_dataset_feature_metadata(meta.features)
+    started = time.perf_counter()
+    policy = NEaRGraphPolicy(graph_cfg, dataset_meta=meta, dataset_stats=stats)
+    build_s = time.perf_counter() - started
+    weights = src / "model.safetensors"
+    missing, unexpected = load_model(policy, str(weights), strict=False)
+    if unexpected or any(not k.startswith("graph_") for k in missing):
+        raise CheckpointError(f"{weights} does not fit NEaR's config.json (missing {missing}, unexpected {unexpected}).")
+    policy.memory = None
+    with atomic_outputs([dest], cfg.overwrite, is_graph_checkpoint, "a near_graph checkpoint") as (tmp,):
+        tmp.mkdir()
+        policy.save_pretrained(tmp)
+        for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
+            if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
+                shutil.copy(f, tmp / f.name)
+    summary = {"output_dir": str(dest), "nodes": graph_cfg.graph_num_nodes, "edges": graph_cfg.graph_num_edges,
+               "frames": int(meta.total_frames),
+               "build_s": round(build_s, 2), "model_bytes": (dest / "model.safetensors").stat().st_size}  # fmt: skip
+    logging.info("near_graph checkpoint: %s", summary)
+    return summary
+
+
+def _build_cli(cfg: BuildGraphConfig) -> None:
+    print(json.dumps(build_graph_checkpoint(cfg)))
+
+
+def main() -> None:
+    run_cli(BuildGraphConfig, _build_cli)
+
+
+if __name__ == "__main__":
+    main()

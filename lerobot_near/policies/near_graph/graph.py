@@ -1,0 +1,131 @@
+"""A graph over the dataset's goal-space configurations: where NEaR's window cannot see the goal, the next near,
+real subgoal on the shortest path to it.
+
+Nodes are the goal dims (the objects a success test reads) quantised on a grid whose cell is about a success
+radius (``round(x / cell)`` in the observation's own units, so a one-hot button state is exact). Edges join
+the configurations the data visits one after another within an episode, weighted by the env steps between
+their arrivals (the mean over every time the data made that move). Dijkstra from the episode's goal gives every
+node's cost-to-go and its next hop; the subgoal is the last node on that path within ``reach`` steps of the
+current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is five
+arrays (``GoalGraph.tensors``), kept in the checkpoint next to NEaR's weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+GOAL = -1  # subgoal() result: the episode's goal itself is within reach (or nothing better is known)
+
+
+def quantise(goal_values: np.ndarray, cell: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(F, G) goal-dim values -> (F, G) integer grid cells, the grid aligned on ``origin`` (where 0 lies)."""
+    return np.rint((goal_values - origin) / cell).astype(np.int64)
+
+
+@dataclass
+class GoalGraph:
+    """``cells`` (N, G) the grid cell of each node; ``node_goals`` (N, G) the goal-dim values of one real frame
+    in it (the frame nearest the node's mean); ``edges`` (E, 2) (from, to); ``steps`` (E,) env steps along it;
+    ``cell`` and ``origin`` (G,) the grid, in the same units as the values."""
+
+    cells: np.ndarray
+    node_goals: np.ndarray
+    edges: np.ndarray
+    steps: np.ndarray
+    cell: np.ndarray
+    origin: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.cells)
+        self._index = {tuple(c): i for i, c in enumerate(self.cells.tolist())}
+        self._reverse = csr_matrix((self.steps.astype(np.float64), (self.edges[:, 1], self.edges[:, 0])), shape=(n, n))
+        self._to_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.cells)
+
+    @classmethod
+    def build(cls, goal_values: np.ndarray, episode_start: np.ndarray, cell: np.ndarray, origin: np.ndarray) -> GoalGraph:
+        """From every frame's goal-dim values (F, G), in frame order, and the first frame of its episode (F,)."""
+        goal_values = np.asarray(goal_values, dtype=np.float32)
+        cell, origin = np.asarray(cell, dtype=np.float32), np.asarray(origin, dtype=np.float32)
+        episode_start = np.asarray(episode_start)
+        if goal_values.ndim != 2 or len(goal_values) != len(episode_start) or len(goal_values) == 0:
+            raise ValueError(
+                f"GoalGraph.build needs (F, G) goal values and one episode start per frame; got "
+                f"{goal_values.shape} and {episode_start.shape}."
+            )
+        if cell.shape != (goal_values.shape[1],) or (cell <= 0).any():
+            raise ValueError(f"the grid needs one positive cell size per goal dim ({goal_values.shape[1]}), got {cell}.")
+        cells, node = np.unique(quantise(goal_values, cell, origin), axis=0, return_inverse=True)
+        node = node.reshape(-1)
+        n = len(cells)
+        # one real frame per node: the one nearest the node's mean
+        counts = np.bincount(node, minlength=n).astype(np.float64)
+        mean = np.stack([np.bincount(node, goal_values[:, g], minlength=n) for g in range(goal_values.shape[1])], 1)
+        mean /= counts[:, None]
+        gap = (((goal_values - mean[node]) / cell) ** 2).sum(1)
+        order = np.lexsort((gap, node))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = node[order][1:] != node[order][:-1]
+        node_goals = goal_values[order[first]]
+        # arrivals: an episode's first frame, and every frame whose node differs from the frame before
+        frame = np.arange(len(node))
+        arrival = (frame == episode_start) | np.r_[True, node[1:] != node[:-1]]
+        at = frame[arrival]
+        move = episode_start[at][1:] == episode_start[at][:-1]  # consecutive arrivals inside one episode
+        src, dst, dt = node[at][:-1][move], node[at][1:][move], np.diff(at)[move]
+        pair, edge_of = np.unique(np.stack([src, dst], 1), axis=0, return_inverse=True)
+        edge_of = edge_of.reshape(-1)
+        steps = np.bincount(edge_of, dt.astype(np.float64)) / np.bincount(edge_of)
+        return cls(cells.astype(np.int32), node_goals, pair.astype(np.int32), steps.astype(np.float32), cell, origin)
+
+    def tensors(self) -> dict[str, np.ndarray]:
+        """What the checkpoint keeps (see ``from_tensors``)."""
+        return {"cells": self.cells, "node_goals": self.node_goals, "edges": self.edges, "steps": self.steps,
+                "cell": self.cell, "origin": self.origin}  # fmt: skip
+
+    @classmethod
+    def from_tensors(cls, arrays: dict) -> GoalGraph:
+        return cls(**{k: np.asarray(arrays[k]) for k in ("cells", "node_goals", "edges", "steps", "cell", "origin")})
+
+    def node_of(self, goal_values: np.ndarray) -> np.ndarray:
+        """(B, G) goal-dim values -> (B,) their node: the node of their cell, else the nearest node (in cells)."""
+        keys = quantise(np.asarray(goal_values, dtype=np.float32), self.cell, self.origin)
+        out = np.empty(len(keys), dtype=np.int64)
+        for i, key in enumerate(keys.tolist()):
+            j = self._index.get(tuple(key))
+            if j is None:
+                j = int(np.abs(self.cells - np.asarray(key)).sum(1).argmin())
+            out[i] = j
+        return out
+
+    def to_goal(self, goal_node: int) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) steps from every node to ``goal_node`` (inf: no path in the data) and (N,) the next node on
+        the way (-9999 at the goal and where there is no path). Cached: one Dijkstra per goal."""
+        if goal_node not in self._to_goal:
+            cost, nxt = dijkstra(self._reverse, directed=True, indices=int(goal_node), return_predecessors=True)
+            self._to_goal[goal_node] = (cost, nxt)
+        return self._to_goal[goal_node]
+
+    def subgoal(self, node: int, goal_node: int, reach: float) -> tuple[int, float]:
+        """The last node on the shortest path from ``node`` to ``goal_node`` at most ``reach`` steps on (GOAL when
+        that is the goal itself, or when the data holds no path), and the cost-to-go from ``node``."""
+        cost, nxt = self.to_goal(goal_node)
+        if not np.isfinite(cost[node]) or node == goal_node:
+            return GOAL, float(cost[node])
+        at = node
+        while nxt[at] >= 0 and cost[node] - cost[nxt[at]] <= reach:
+            at = int(nxt[at])
+        if at == goal_node:
+            return GOAL, float(cost[node])
+        if at == node:  # the first hop alone is longer than the reach: head for it all the same
+            at = int(nxt[node])
+            if at == goal_node:
+                return GOAL, float(cost[node])
+        return at, float(cost[node])

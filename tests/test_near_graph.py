@@ -1,0 +1,269 @@
+"""The far-goal layer (policies/near_graph): the graph's shortest paths on data whose answer is known, a subgoal
+chain that reaches a goal no single window holds, save -> load -> plan from the checkpoint alone, and the errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from helpers import tiny_config
+
+from lerobot_near.core.errors import CheckpointError, ConfigError
+from lerobot_near.datasets.atomic import OutputExistsError
+from lerobot_near.policies.near_graph.build import BuildGraphConfig, build_graph_checkpoint
+from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+from lerobot_near.policies.near_graph.graph import GOAL, GoalGraph
+from lerobot_near.policies.near_graph.modeling_near_graph import NEaRGraphPolicy
+
+BIN = Path(sys.executable).parent
+
+
+def _episodes(*runs: list[tuple[float, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Episodes of a 1-D object given as (value, frames spent there) runs -> frame values (F, 1), episode starts."""
+    values, starts, at = [], [], 0
+    for episode in runs:
+        frames = [v for v, n in episode for _ in range(n)]
+        values += frames
+        starts += [at] * len(frames)
+        at += len(frames)
+    return np.asarray(values, dtype=np.float32)[:, None], np.asarray(starts)
+
+
+# 0 -> 1 -> 2 -> 3 (10 steps each), 3 -> 4 -> 5, a slow 1 -> 2 (20 steps: the edge's mean is 15), and a direct but
+# slower 0 -> 5 (100 steps). Shortest 0 -> 5: 10 + 15 + 10 + 10 + 10 = 55 through 1, 2, 3, 4.
+KNOWN = _episodes(
+    [(0, 10), (1, 10), (2, 10), (3, 10)],
+    [(3, 10), (4, 10), (5, 5)],
+    [(1, 20), (2, 1)],
+    [(0, 100), (5.1, 1)],  # 5.1 falls in 5's cell (cell 0.5): one node
+)
+
+
+@pytest.fixture(scope="module")
+def known_graph() -> GoalGraph:
+    values, starts = KNOWN
+    return GoalGraph.build(values, starts, cell=np.array([0.5]), origin=np.array([0.0]))
+
+
+def test_graph_nodes_edges_and_mean_steps_follow_the_data(known_graph):
+    g = known_graph
+    assert g.cells[:, 0].tolist() == [0, 2, 4, 6, 8, 10]  # six configurations, grid aligned on 0
+    edges = {(int(a), int(b)): float(s) for (a, b), s in zip(g.edges, g.steps, strict=True)}
+    assert edges == {(0, 1): 10, (1, 2): 15, (2, 3): 10, (3, 4): 10, (4, 5): 10, (0, 5): 100}
+    # each node's frame is a real one, the nearest to the node's mean: 5's frames are 5 (x5) and 5.1
+    assert g.node_goals[:, 0].tolist() == pytest.approx([0, 1, 2, 3, 4, 5])
+
+
+def test_dijkstra_cost_to_go_and_subgoals_along_the_shortest_path(known_graph):
+    g = known_graph
+    cost, _ = g.to_goal(5)
+    assert cost.tolist() == [55, 45, 30, 20, 10, 0]
+    assert g.subgoal(0, 5, reach=25) == (2, 55)  # 0 -> 1 (10) -> 2 (25); 3 would be 35 away
+    assert g.subgoal(0, 5, reach=5) == (1, 55)  # the first hop is longer than the reach: still the next node
+    assert g.subgoal(0, 5, reach=60) == (GOAL, 55)  # the goal is within reach: plan toward it directly
+    assert g.subgoal(5, 0, reach=25)[0] == GOAL  # no path back to 0 in the data: NEaR gets the goal as it is
+    # snapping: a value in a known cell, and one in an unseen cell (nearest node, in cells)
+    assert g.node_of(np.array([[2.2], [7.0]], dtype=np.float32)).tolist() == [2, 5]
+
+
+def test_graph_survives_its_tensors(known_graph):
+    again = GoalGraph.from_tensors(known_graph.tensors())
+    assert again.subgoal(0, 5, reach=25) == (2, 55)
+    assert np.array_equal(again.edges, known_graph.edges)
+
+
+def _graph_config(**kw) -> NEaRGraphConfig:
+    base = tiny_config().__dict__.copy()
+    keep = {k: base[k] for k in ("device", "horizon", "state_stride", "dim_model", "n_layers", "n_heads",
+                                 "dim_feedforward", "inverse_dynamics_hidden_dims", "n_action_steps")}  # fmt: skip
+    return NEaRGraphConfig(**keep, goal_groups=["objects"], **kw)
+
+
+@pytest.fixture(scope="module")
+def graph_policy(tiny_dataset):
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    ds, _ = tiny_dataset
+    cfg = _graph_config(graph_reach_steps=6.0)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    return policy.eval(), pre, post
+
+
+def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
+    policy, _, _ = graph_policy
+    cfg = policy.config
+    assert cfg.type == "near_graph" and cfg.goal_dims == [19, 20, 21]  # cube-single's cube position
+    assert cfg.graph_cell_sizes == [0.4, 0.4, 0.4]  # OGBench's success radius of a cube, in observation units
+    assert cfg.graph_num_nodes == len(policy.graph_cells) > 1 and cfg.graph_num_edges == len(policy.graph_edges) > 1
+    # every training frame snaps to its own cell's node
+    frames = policy.memory.states[:, cfg.goal_dims].numpy()
+    nodes = policy.graph.node_of(frames)
+    cells = np.rint((frames - policy.graph.origin) / policy.graph.cell).astype(np.int64)
+    assert np.array_equal(policy.graph.cells[nodes], cells)
+
+
+def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
+    """A controller that reaches whatever the layer hands it, within the reach, gets to a goal far beyond it."""
+    policy, _, _ = graph_policy
+    graph, dims, reach = policy.graph, policy.config.goal_dims, policy.config.graph_reach_steps
+    start_frame = 0
+    # the farthest node the data can reach from the first frame's node (a goal many windows away)
+    start_node = int(graph.node_of(policy.memory.states[start_frame : start_frame + 1, dims].numpy())[0])
+    costs = np.array([graph.to_goal(n)[0][start_node] for n in range(graph.num_nodes)])
+    goal_node = int(np.where(np.isfinite(costs), costs, -1).argmax())
+    assert costs[goal_node] > 3 * reach
+    state = policy.memory.states[start_frame : start_frame + 1].clone()
+    goal = state.clone()
+    goal[:, dims] = torch.as_tensor(graph.node_goals[goal_node])
+    hops = []
+    for _ in range(200):
+        target, info = policy.subgoals(state, goal)
+        sub = int(info["subgoal_node"][0])
+        if sub == GOAL:
+            break
+        here = int(info["node"][0])
+        assert graph.to_goal(goal_node)[0][sub] < graph.to_goal(goal_node)[0][here]  # always closer to the goal
+        assert torch.equal(target[:, dims], torch.as_tensor(graph.node_goals[sub])[None])  # a real frame's objects
+        hops.append(sub)
+        state[:, dims] = target[:, dims]  # the controller reaches its subgoal
+    assert sub == GOAL and len(hops) >= 3  # several subgoals, then the goal itself is within reach
+    target, _ = policy.subgoals(state, goal)
+    assert torch.equal(target, goal)
+
+
+def test_save_load_plans_from_the_checkpoint_alone(graph_policy, tmp_path):
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    policy, pre, post = graph_policy
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    loaded = get_policy_class("near_graph").from_pretrained(tmp_path).eval()  # no dataset at hand
+    assert loaded.memory is None
+    for key in ("cells", "node_goals", "edges", "steps", "cell", "origin"):
+        assert torch.equal(getattr(loaded, f"graph_{key}"), getattr(policy, f"graph_{key}"))
+    pre2, post2 = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
+    state = policy.memory.states[:2].clone()
+    raw = {"observation.state": torch.randn(2, 28), "observation.goal": torch.randn(2, 28)}
+    actions = []
+    for p, pr, po in ((policy, pre, post), (loaded, pre2, post2)):
+        p.reset()
+        torch.manual_seed(3)
+        with torch.inference_mode():
+            actions.append(torch.stack([po(p.select_action(pr(dict(raw)))) for _ in range(3)]))
+        assert {"node", "goal_node", "subgoal_node", "cost_to_go"} <= set(p.plan_log[0])
+    assert torch.equal(actions[0], actions[1])
+    assert loaded.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist() == \
+        policy.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()  # fmt: skip
+
+
+def test_a_near_graph_config_without_its_graph_or_goal_dims_names_the_fix(tiny_dataset):
+    from lerobot.policies.factory import make_policy
+
+    cfg = _graph_config(goal_dims=[19, 20, 21], graph_cell_sizes=[0.4] * 3)
+    cfg.goal_groups = None
+    cfg.input_features, cfg.output_features = _features()
+    with pytest.raises(ConfigError, match="lerobot-near-graph --policy_path"):
+        NEaRGraphPolicy(cfg)  # no graph in the config, no dataset to read one off
+    ds, _ = tiny_dataset
+    whole = NEaRGraphConfig(**{k: getattr(cfg, k) for k in ("horizon", "state_stride", "dim_model", "n_heads")})
+    with pytest.raises(ConfigError, match="clamps every dim"):
+        make_policy(whole, ds_meta=ds.meta)
+
+
+def _features():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    return ({"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(28,)),
+             "observation.goal": PolicyFeature(type=FeatureType.STATE, shape=(28,))},
+            {"action": PolicyFeature(type=FeatureType.ACTION, shape=(5,))})  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def near_checkpoint(tiny_dataset, tmp_path_factory):
+    """A (briefly trained) NEaR checkpoint folder, as lerobot-train writes one: weights, config, processors."""
+    from helpers import make_tiny_policy, train
+
+    ds, _ = tiny_dataset
+    policy, pre, post = make_tiny_policy(ds, goal_groups=["objects"])
+    train(policy, pre, ds, steps=3, batch_size=16)
+    folder = tmp_path_factory.mktemp("near_ckpt")
+    policy.save_pretrained(folder)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    return folder
+
+
+def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(near_checkpoint, tiny_dataset, tmp_path):
+    ds, _ = tiny_dataset
+    out = tmp_path / "graph"
+    summary = build_graph_checkpoint(
+        BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(ds.root), output_dir=str(out),
+                         graph_reach_steps=40.0)  # fmt: skip
+    )
+    assert summary["nodes"] > 1 and summary["frames"] == ds.meta.total_frames
+    config = json.loads((out / "config.json").read_text())
+    assert config["type"] == "near_graph" and config["graph_reach_steps"] == 40.0
+    from safetensors.torch import load_file
+
+    near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
+    assert set(graph) - set(near) == {f"graph_{k}" for k in ("cells", "node_goals", "edges", "steps", "cell", "origin")}
+    assert all(torch.equal(near[k], graph[k]) for k in near)  # NEaR's weights, unchanged
+
+    # nothing is replaced unasked, and only a near_graph folder is replaced
+    again = BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(ds.root), output_dir=str(out))
+    with pytest.raises(OutputExistsError, match="--overwrite=true"):
+        build_graph_checkpoint(again)
+    again.overwrite, again.output_dir = True, str(near_checkpoint)
+    with pytest.raises(OutputExistsError, match="is not a near_graph checkpoint"):
+        build_graph_checkpoint(again)
+    # a near_graph folder as input, and another dataset than the checkpoint's
+    with pytest.raises(CheckpointError, match="takes a 'near' one"):
+        build_graph_checkpoint(BuildGraphConfig(policy_path=str(out), dataset_root=str(ds.root), output_dir=str(tmp_path / "x")))
+    from helpers import write_dataset
+
+    other, _ = write_dataset(tmp_path / "other", n_episodes=2, length=40, seed=9, repo_id="local/other")
+    with pytest.raises(ConfigError, match="is not the dataset"):
+        build_graph_checkpoint(BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(other.root),
+                                                output_dir=str(tmp_path / "y")))  # fmt: skip
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+    # a config.json that promises a graph its weights do not hold
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in near_checkpoint.iterdir():
+        (broken / f.name).write_bytes(f.read_bytes())
+    (broken / "config.json").write_text((out / "config.json").read_text())
+    from lerobot.policies.factory import get_policy_class
+
+    with pytest.raises(CheckpointError, match="graph_"):
+        get_policy_class("near_graph").from_pretrained(broken)
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_the_graph_checkpoint_by_path(near_checkpoint, tiny_dataset, tmp_path):
+    ds, _ = tiny_dataset
+    out = tmp_path / "graph"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    build = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}",
+                            f"--dataset_root={ds.root}", f"--output_dir={out}"],
+                           capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    assert build.returncode == 0, build.stderr[-3000:]
+    assert json.loads(build.stdout.strip().splitlines()[-1])["output_dir"] == str(out)
+    run = subprocess.run([str(BIN / "lerobot-eval"), f"--policy.path={out}", "--policy.device=cpu", "--env.type=ogbench",
+                          "--env.task=cube-single-v0", "--env.task_ids=[1]", "--env.episode_length=12",
+                          "--env.render_goal=false", "--env.video=false", "--eval.n_episodes=1", "--eval.batch_size=1",
+                          f"--output_dir={tmp_path / 'eval'}"], capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+    missing = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
+                             capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
+    assert missing.returncode != 0 and "--dataset_root" in missing.stderr and "--output_dir" in missing.stderr
