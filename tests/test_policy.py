@@ -96,49 +96,6 @@ def test_train_refine_warmup_trains_with_one_step_then_T_and_a_checkpoint_keeps_
         tiny_config(train_refine_warmup_steps=-1)
 
 
-def test_far_goals_put_a_later_state_of_the_episode_on_the_goal_tokens_fixed_dims(tiny_dataset, monkeypatch):
-    """--policy.far_goal_prob=1: every window's goal token holds, on its fixed dims (the cube), the state of a frame
-    beyond the token's own offset and within far_goal_max_offset of the current frame; everything else is the data's
-    window as before. far_goal_prob=0 keeps the token's own frame."""
-    from lerobot_near.policies.near import modeling_near
-
-    ds, _ = tiny_dataset
-    seen = {}
-
-    def capture(energy, start, target, free, *args, **kwargs):
-        seen.update(start=start, target=target, free=free)
-        raise StopIteration  # the windows are all this test needs
-
-    monkeypatch.setattr(modeling_near, "refine", capture)
-    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=64, shuffle=True, generator=torch.Generator().manual_seed(0))))
-    found = {}
-    for prob in (0.0, 1.0):
-        policy, pre, _ = make_tiny_policy(ds, goal_dims=[19, 20, 21], far_goal_prob=prob, far_goal_max_offset=30)
-        with pytest.raises(StopIteration):
-            policy.train().forward(pre(batch))
-        memory, index = policy.memory, batch["index"]
-        fixed = ~seen["free"]  # prefix tokens (all dims) and the goal token's cube dims
-        goal_index = fixed[:, policy.config.prefix_length :, 19].float().argmax(1) + policy.config.prefix_length
-        rows = torch.arange(len(index))
-        goal = seen["start"][rows, goal_index][:, [19, 20, 21]]
-        near = policy.token_offsets[goal_index]
-        found[prob] = []
-        for r in range(len(index)):  # which frame ahead of the current one the goal is, in the same episode
-            ahead = torch.arange(0, 31)
-            states = memory.gather(index[r : r + 1], ahead)[0][:, [19, 20, 21]]
-            match = (states == goal[r]).all(1).nonzero().flatten()
-            assert len(match), r
-            found[prob].append((int(match.max()), int(near[r]), int(memory.steps_to_episode_end(index[r : r + 1]))))
-        window = memory.gather(index, policy.token_offsets)
-        assert torch.equal(seen["target"][:, :, :19], window[:, :, :19])  # the path itself is the data's
-    assert all(ahead == near or ahead >= left for ahead, near, left in found[0.0])  # the token's own frame
-    far = [(ahead, near) for ahead, near, left in found[1.0] if left > 30]  # episodes with room for every offset
-    assert len(far) > 32 and all(near < ahead <= 30 for ahead, near in far), far
-    assert len({ahead - near for ahead, near in far}) > 5  # drawn, not one fixed shift
-    with pytest.raises(ConfigError, match="far_goal_max_offset=8 must be beyond the window's last token"):
-        tiny_config(far_goal_prob=0.5, far_goal_max_offset=8)
-
-
 def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained, held_out_episodes, tiny_dataset):
     policy, *_ = trained
     ds, _ = tiny_dataset
@@ -201,11 +158,10 @@ def test_save_load_round_trip_gives_identical_actions(trained, tmp_path):
 @pytest.mark.parametrize(
     "overrides, expected",
     [
-        # uniform tokens every 2 steps, K = 4: token 1 (2 then 1 step away), then token 2
+        # tokens every 2 steps, K = 4: token 1 (2 then 1 step away), then token 2
         (dict(n_action_steps=4), [(1, 2), (1, 1), (2, 2), (2, 1)]),
-        # widening offsets 2, 4, 8, ...: the same first tokens, then a replan before the 4-step gap
-        (dict(future_offsets=[2, 4, 8, 12, 20], n_action_steps=4), [(1, 2), (1, 1), (2, 2), (2, 1)]),
-        (dict(future_offsets=[1, 2, 3, 6, 10], n_action_steps=3), [(1, 1), (2, 1), (3, 1)]),
+        # K = 3: token 1, then token 2 (2 steps away), then a replan
+        (dict(n_action_steps=3), [(1, 2), (1, 1), (2, 2)]),
     ],
 )
 def test_actions_head_for_the_next_planned_token_between_replans(tiny_dataset, overrides, expected):
@@ -213,7 +169,7 @@ def test_actions_head_for_the_next_planned_token_between_replans(tiny_dataset, o
     ds, _ = tiny_dataset
     policy, pre, _ = make_tiny_policy(ds, **overrides)
     cfg = policy.config
-    assert policy.token_offsets.tolist() == cfg.token_offsets == [0, *(cfg.future_offsets or [2, 4, 6, 8, 10])]
+    assert policy.token_offsets.tolist() == cfg.token_offsets == [0, 2, 4, 6, 8, 10]
     assert cfg.drop_n_last_frames == cfg.token_offsets[-1]
     calls = []
     acting = policy._acting_modules()[1]
@@ -289,13 +245,8 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
         (dict(n_action_steps=500), "longer than the plan"),  # tiny: 5 tokens x stride 2 = 10 env steps
         (dict(n_heads=3), "divisible by n_heads"),
         (dict(train_goal_index_range=(4, 2)), "train_goal_index_range"),
-        (dict(future_offsets=[2, 4, 8, 12]), "must be 5"),  # tiny: horizon 6 - prefix 1 tokens
-        (dict(future_offsets=[2, 4, 4, 8, 12]), "strictly increasing"),
-        (dict(future_offsets=[2, 4, 8, 12, 20], n_action_steps=5), "step 4 after a plan heads for a token 4"),
-        (dict(future_offsets=[3, 4, 8, 12, 20]), "beyond the inverse model's state_stride=2"),
         (dict(warm_start_alpha=1.0), r"warm_start_alpha must be in \(0, 1\)"),
         (dict(warm_start_alpha=0.5, n_action_steps=3), "n_action_steps a multiple of state_stride=2"),
-        (dict(warm_start_alpha=0.5, coarse_stride=4), "one planning level"),
         (dict(warm_start_alpha=0.5, warm_start_goal_offsets=[]), "at least one goal index offset"),
     ],
 )

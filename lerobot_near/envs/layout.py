@@ -99,7 +99,7 @@ def object_goal_dims(state_names: list[str] | tuple[str, ...]) -> list[int]:
 
 # OGBench's success radii (``_compute_successes``: 0.04 m for a cube, the drawer and the window; a button's state
 # must match) in observation units: ``compute_observation`` scales positions from metres, cubes x10, the drawer x18,
-# the window x15. Those scalers are locals of that method, so they are written here; tests/test_subgoals.py checks
+# the window x15. Those scalers are locals of that method, so they are written here; tests/test_success_radii.py checks
 # these radii against OGBench's own success test on a built env. A one-hot button state differs by sqrt(2) or 0.
 _SUCCESS_RADII: tuple[tuple[re.Pattern, float], ...] = (
     (re.compile(r"^cube(_\d+)?_pos$"), 0.04 * 10),

@@ -18,31 +18,13 @@ Departures from the paper's description (measured effects: README "Departures", 
 * ``n_action_steps = state_stride``: replanning as the plan's next token is reached.
 * ``use_ema``: planning and acting with an average of the weights; ``learnable_step_size``: eta is learnt.
 * Strided tokens (``state_stride``): a token every 8 env steps, so 16 tokens cover 120 steps.
-* ``future_offsets`` (the suite's long-horizon configs): tokens whose spacing widens with the distance from
-  the current state, so one window spans a 500-750-step task; the inverse model still only ever bridges the
-  first gaps, which stay ``state_stride`` long.
-* ``coarse_stride`` (coarse-to-fine planning, off by default): the same network also plans over a coarse
-  window (a token every ``coarse_stride`` env steps, its own token types); when the coarse plan reaches the
-  goal beyond the fine window, the coarse token ``waypoint_index`` (a whole state) becomes the fine plan's
-  goal. Training draws ``coarse_batch_fraction`` of each batch as coarse windows and fixes every dim of the
-  goal on ``waypoint_goal_prob`` of the fine ones. Still NEaR at both levels: one scalar energy, refinement
-  under boundary constraints, the minimum-energy choice among goal indices, inverse dynamics on the fine plan.
 * ``train_refine_warmup_steps`` (off by default, for short budgets): the first optimizer steps train with
   T = 1 refinement step, the rest with ``num_train_refine_steps``; the objective is Eq. 6 at every step, only
   its number of refinement terms changes.
-* ``far_goal_prob`` (off by default; the suite's multi-step tasks): on a share of the training windows the goal
-  token's fixed dims hold a state from further ahead than the token (up to ``far_goal_max_offset`` env steps)
-  while the free tokens keep the data's own path, so a goal beyond the window asks for progress toward it rather
-  than for a window never seen in training. Inference is unchanged.
 * ``warm_start_alpha`` (off by default, for planning speed): after an episode's first plan, a replanning call
   starts from the previous plan moved on by the tokens elapsed since, corrupted as in training (Eq. 3 with
   alpha = ``warm_start_alpha``) rather than from pure noise (Eq. 9), and refines only the goal indices
   ``warm_start_goal_offsets`` around the previous choice.
-* ``object_subgoals`` (off by default; the suite's multi-object tasks): the goal's object groups (each cube,
-  button, the drawer, the window) are pursued one at a time. Every plan clamps one group that is not yet within
-  OGBench's success radius of its goal; the candidates are goal indices x those groups and the lowest energy
-  wins (Eq. 12 over both), so two pick-and-places or a chain of subtasks become one-group plans that each fit
-  the window. Training clamps one random group on ``subgoal_prob`` of the windows, all goal dims on the rest.
 * The dtype (fp32, or bf16 autocast through LeRobot's ``--policy.use_amp``) follows the CPU's bf16 support.
 """
 
@@ -70,24 +52,6 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     state_stride: int = 8
     # P fixed prefix tokens (the current state last); the 28-d state already holds joint velocities.
     prefix_length: int = 1
-    # Env-step offsets of the tokens after the current state (horizon - prefix_length increasing numbers);
-    # None means k * state_stride. Gaps that widen with the distance (8, 16, ..., 48, 64, ..., 432) let one
-    # window of 16 tokens reach goals 400+ steps away while its first tokens stay one inverse-dynamics gap
-    # apart: the long-horizon suite's configs use them (a departure, see the module docstring).
-    future_offsets: list[int] | None = None
-
-    # --- Coarse-to-fine planning (a departure; issue 19's long-horizon tasks) ------------------------------
-    # Env steps between the tokens of a second, coarse planning level of the same network: 16 tokens every 40
-    # steps reach 600, a whole 500-750-step task. None: one level, as in the paper.
-    coarse_stride: int | None = None
-    # Share of every training batch drawn as coarse windows (the rest are fine ones).
-    coarse_batch_fraction: float = 0.5
-    # The coarse token whose state becomes the fine plan's goal (every dim fixed) when the coarse plan puts the
-    # goal beyond the fine window; its offset must be a fine token's (2 x 40 = 80 steps = fine token 10).
-    waypoint_index: int = 2
-    # Share of the fine training windows whose goal token fixes every dim, as a waypoint does (the others fix
-    # goal_dims, as the env's goals do).
-    waypoint_goal_prob: float = 0.25
 
     # --- Training mask and corruption (Eq. 3) ---------------------------------------------------------
     # Goal token range used in training, inclusive; None means every token after the first free one
@@ -99,12 +63,6 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Share of samples corrupted with alpha = 0 (pure noise), the condition inference starts from (Eq. 9);
     # the logit-normal alone puts ~1 % of its mass below alpha = 0.1.
     pure_noise_prob: float = 0.25
-    # Far goals (a departure, off by default; the suite's multi-step tasks): on this share of the training windows
-    # the goal token's fixed dims hold the state of a frame further ahead than the token (up to
-    # far_goal_max_offset env steps from the current state), while the free tokens stay the data's own path. An
-    # evaluation goal beyond the window then looks like one seen in training, whose plan makes progress toward it.
-    far_goal_prob: float = 0.0
-    far_goal_max_offset: int = 400
 
     # --- Refinement (Eq. 4-6, 11) ---------------------------------------------------------------------
     # T gradient steps per training sample; 2 is the EBT default and the cost grows linearly with it.
@@ -162,19 +120,6 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # ["cube_pos"], or ["objects"] for every object group an OGBench success test reads. Resolved into
     # goal_dims when lerobot-train builds the policy on a dataset, so the saved config holds both.
     goal_groups: list[str] | None = None
-
-    # Object subgoals (a departure, see the module docstring): plan for one unfinished object group at a time.
-    object_subgoals: bool = False
-    # Share of training windows whose goal clamps one random object group instead of every goal dim.
-    subgoal_prob: float = 0.5
-    # Keep planning for the previous plan's object while it is unfinished, instead of choosing again every call.
-    subgoal_commit: bool = False
-    # Each object group's dims and success radius (observation units): resolved from goal_groups and the dataset's
-    # dim names when lerobot-train builds the policy (lerobot_near.envs.layout), so the saved config holds them.
-    subgoal_dims: list[list[int]] | None = None
-    subgoal_radii: list[float] | None = None
-    # Raw state units per normalized unit (per dim), filled from the training dataset's stats.
-    subgoal_state_scale: list[float] | None = None
 
     # Warm-started replanning (a departure, for planning speed; None: every plan starts from noise, Eq. 9). With
     # alpha in (0, 1), a replanning call after the episode's first starts its free states at
@@ -252,38 +197,16 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
         if self.samples_per_candidate < 1:
             raise ConfigError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
-        if self.future_offsets is not None:
-            offsets = list(self.future_offsets)
-            if len(offsets) != L - P or any(b <= a for a, b in zip([0, *offsets], offsets, strict=False)):
-                raise ConfigError(
-                    f"future_offsets={offsets} must be {L - P} (horizon - prefix_length) strictly increasing "
-                    "positive env-step offsets, one per token after the current state."
-                )
-        # Between replanning calls the policy heads for the next planned token; the inverse model was trained
-        # on gaps of 1..state_stride steps, so no step before the next plan may face a longer one.
-        future = self.token_offsets[P:]
-        span = future[-1]
+        # Between replanning calls the policy heads for the next planned token, at most state_stride steps away
+        # (the inverse model's gaps), as long as the plan has one.
+        span = self.token_offsets[-1]
         if self.n_action_steps > span:
             raise ConfigError(
                 f"n_action_steps={self.n_action_steps} is longer than the plan ({span} env steps), so the policy "
                 f"would act past its plan: use <= {span}."
             )
-        too_far = [s for s in range(self.n_action_steps) if self.next_token(s)[1] > self.state_stride]
-        if too_far:
-            raise ConfigError(
-                f"With future_offsets={future} and n_action_steps={self.n_action_steps}, step {too_far[0]} after "
-                f"a plan heads for a token {self.next_token(too_far[0])[1]} env steps away, beyond the inverse "
-                f"model's state_stride={self.state_stride}: replan sooner (lower n_action_steps) or keep the "
-                "first gaps <= state_stride."
-            )
-        if self.coarse_stride is not None:
-            self._check_coarse_level()
         if self.warm_start_alpha is not None:
             self._check_warm_start()
-        if self.object_subgoals:
-            self._check_subgoals()
-        if self.far_goal_prob:
-            self._check_far_goals()
         if not (self.refine_step_size > 0 and self.min_refine_step_size > 0):
             raise ConfigError(
                 f"refine_step_size and min_refine_step_size must be > 0 (eta of Eq. 4), got "
@@ -294,82 +217,16 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         if not 0.0 <= self.dropout < 1.0:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}.")
 
-    def _check_far_goals(self) -> None:
-        if not 0.0 < self.far_goal_prob <= 1.0:
-            raise ConfigError(f"far_goal_prob must be in [0, 1] (0: off), got {self.far_goal_prob}.")
-        span = self.token_offsets[-1]
-        if self.far_goal_max_offset <= span:
-            raise ConfigError(
-                f"far_goal_max_offset={self.far_goal_max_offset} must be beyond the window's last token ({span} env "
-                "steps ahead), or the far goals are not far: raise it or set far_goal_prob=0."
-            )
-        if self.coarse_stride is not None or self.object_subgoals:
-            raise ConfigError(
-                "far_goal_prob is not combined with coarse_stride or object_subgoals (each was measured alone): "
-                "turn one of them off."
-            )
-
-    def _check_coarse_level(self) -> None:
-        if self.prefix_length != 1:
-            raise ConfigError(
-                f"coarse_stride needs prefix_length=1 (the coarse window starts at the current state), got "
-                f"prefix_length={self.prefix_length}."
-            )
-        if self.coarse_stride <= self.state_stride:
-            raise ConfigError(
-                f"coarse_stride={self.coarse_stride} must be longer than state_stride={self.state_stride}: the coarse "
-                "level exists to reach beyond the fine window."
-            )
-        if not 0.0 < self.coarse_batch_fraction < 1.0:
-            raise ConfigError(
-                f"coarse_batch_fraction must be in (0, 1) (both levels are trained), got {self.coarse_batch_fraction}."
-            )
-        if not 0.0 <= self.waypoint_goal_prob <= 1.0:
-            raise ConfigError(f"waypoint_goal_prob must be in [0, 1], got {self.waypoint_goal_prob}.")
-        if not 1 <= self.waypoint_index <= self.horizon - 1:
-            raise ConfigError(f"waypoint_index={self.waypoint_index} must be a coarse token in [1, {self.horizon - 1}].")
-        reach = self.coarse_token_offsets[self.waypoint_index]
-        fine = self.token_offsets
-        if reach not in fine[self.prefix_length + 1 :]:
-            raise ConfigError(
-                f"The waypoint (coarse token {self.waypoint_index}, {reach} env steps ahead with coarse_stride="
-                f"{self.coarse_stride}) must fall on a fine token after the first free one, so the fine plan can hold "
-                f"it as its goal; the fine tokens lie at {fine[self.prefix_length + 1:]}: change waypoint_index or "
-                "coarse_stride."
-            )
-
     def _check_warm_start(self) -> None:
         if not 0.0 < self.warm_start_alpha < 1.0:
             raise ConfigError(f"warm_start_alpha must be in (0, 1) (or None: no warm start), got {self.warm_start_alpha}.")
-        if self.future_offsets is not None or self.coarse_stride is not None or self.n_action_steps % self.state_stride:
+        if self.n_action_steps % self.state_stride:
             raise ConfigError(
-                "warm_start_alpha moves the previous plan on by whole tokens: it needs uniform tokens (no future_offsets), "
-                f"one planning level (no coarse_stride) and n_action_steps a multiple of state_stride={self.state_stride} "
-                f"(got n_action_steps={self.n_action_steps})."
+                "warm_start_alpha moves the previous plan on by whole tokens: it needs n_action_steps a multiple of "
+                f"state_stride={self.state_stride} (got n_action_steps={self.n_action_steps})."
             )
         if not self.warm_start_goal_offsets:
             raise ConfigError("warm_start_goal_offsets must name at least one goal index offset, e.g. [-1, 0, 1].")
-
-    def _check_subgoals(self) -> None:
-        if not 0.0 <= self.subgoal_prob <= 1.0:
-            raise ConfigError(f"subgoal_prob must be in [0, 1], got {self.subgoal_prob}.")
-        if self.coarse_stride is not None or self.warm_start_alpha is not None:
-            raise ConfigError(
-                "object_subgoals plans each object group from noise on one level: turn off coarse_stride and "
-                "warm_start_alpha, or object_subgoals."
-            )
-        if (self.subgoal_dims is None) != (self.subgoal_radii is None) or (
-            self.subgoal_dims is not None and len(self.subgoal_dims) != len(self.subgoal_radii)
-        ):
-            raise ConfigError(
-                f"subgoal_dims ({self.subgoal_dims}) and subgoal_radii ({self.subgoal_radii}) must name the same "
-                "groups, one radius per group; leave both unset to resolve them from goal_groups."
-            )
-        if not self.goal_groups and self.subgoal_dims is None:
-            raise ConfigError(
-                "object_subgoals needs the goal's object groups: give --policy.goal_groups='[objects]' (resolved on "
-                "the dataset's dim names) or subgoal_dims with subgoal_radii."
-            )
 
     # --- Derived -------------------------------------------------------------------------------------
     @property
@@ -389,18 +246,7 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     def token_offsets(self) -> list[int]:
         """Env-step offset of each token from the current state (prefix tokens are negative or zero)."""
         P, stride = self.prefix_length, self.state_stride
-        future = self.future_offsets or [j * stride for j in range(1, self.horizon - P + 1)]
-        return [(k - (P - 1)) * stride for k in range(P)] + [int(o) for o in future]
-
-    @property
-    def coarse_token_offsets(self) -> list[int]:
-        """Env-step offset of each coarse token from the current state (token 0); needs ``coarse_stride``."""
-        return [k * self.coarse_stride for k in range(self.horizon)]
-
-    @property
-    def waypoint_fine_index(self) -> int:
-        """The fine token that holds the waypoint (the coarse token ``waypoint_index``) as its goal."""
-        return self.token_offsets.index(self.coarse_token_offsets[self.waypoint_index])
+        return [(k - (P - 1)) * stride for k in range(self.horizon)]
 
     def next_token(self, steps_since_plan: int) -> tuple[int, int]:
         """The planned token the policy heads for ``steps_since_plan`` (< the plan's span) steps after a plan,
@@ -455,18 +301,6 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 f"(the groups are dims {dims}): give one of them."
             )
         self.goal_dims = dims
-        if self.object_subgoals and self.subgoal_dims is None:
-            from lerobot_near.envs.layout import goal_object_groups, success_radius
-
-            try:
-                groups = goal_object_groups(list(names), self.goal_groups)
-                radii = [success_radius(g) for g, _ in groups]
-            except KeyError as e:
-                raise ConfigError(
-                    f"object_subgoals splits goal_groups={self.goal_groups} into objects with a success radius each: "
-                    f"{e.args[0]}; clamp only object groups (e.g. [objects])."
-                ) from None
-            self.subgoal_dims, self.subgoal_radii = [dims for _, dims in groups], radii
 
     def validate_features(self) -> None:
         self.check_state_and_action("plans over states")
@@ -481,22 +315,4 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 raise ConfigError(
                     f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim}) "
                     f"(this policy's states have {self.state_dim} dims: does the config belong to another env?)."
-                )
-        if self.object_subgoals:
-            if self.subgoal_dims is None:
-                raise ConfigError(
-                    "object_subgoals' groups are resolved from goal_groups on a dataset's dim names when lerobot-train "
-                    "builds the policy; without a dataset give --policy.subgoal_dims and --policy.subgoal_radii."
-                )
-            allowed = set(range(self.state_dim)) if self.goal_dims is None else set(self.goal_dims)
-            stray = sorted({d for dims in self.subgoal_dims for d in dims} - allowed)
-            if stray or not self.subgoal_dims or not all(self.subgoal_dims):
-                raise ConfigError(
-                    f"subgoal_dims={self.subgoal_dims} must be non-empty groups of the goal's dims (goal_dims="
-                    f"{self.goal_dims}); dims {stray} are not."
-                )
-            if self.subgoal_state_scale is not None and len(self.subgoal_state_scale) != self.state_dim:
-                raise ConfigError(
-                    f"subgoal_state_scale has {len(self.subgoal_state_scale)} entries for {self.state_dim} state dims: "
-                    "it belongs to another dataset; leave it unset to fill it from this one's stats."
                 )

@@ -20,9 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-# Token types: the fixed prefix (current state and history), the goal token, free (refined) tokens. A
-# window of planning level l (0: the fine tokens every state_stride steps; 1: the coarse ones, see
-# NEaRConfig.coarse_stride) uses types TOKEN_TYPES * l + (0, 1, 2), so one network holds both levels.
+# Token types: the fixed prefix (current state and history), the goal token, free (refined) tokens.
 TOKEN_PREFIX, TOKEN_GOAL, TOKEN_FREE = 0, 1, 2
 TOKEN_TYPES = 3
 
@@ -120,8 +118,7 @@ class TrajectoryEnergy(nn.Module):
     """E_theta(s; M): one scalar per trajectory of L states (Eq. 2).
 
     Each token sees its state, which of its elements are fixed (the element mask M), its token type and
-    its position; the token type also names the planning level (``n_levels`` > 1: a coarse level besides the
-    fine one). ``head="ae"`` gives E = 0.5 * ||s - f(s; M)||^2 summed over the trajectory (a denoising
+    its position. ``head="ae"`` gives E = 0.5 * ||s - f(s; M)||^2 summed over the trajectory (a denoising
     autoencoder energy); ``head="scalar"`` gives E = sum_k w . h_k with w zero-initialised (EBT style).
     """
 
@@ -135,13 +132,12 @@ class TrajectoryEnergy(nn.Module):
         dim_feedforward: int = 512,
         dropout: float = 0.0,
         head: str = "ae",
-        n_levels: int = 1,
     ):
         super().__init__()
         self.head_type = head
         self.input_proj = nn.Linear(2 * state_dim, dim)
         self.position = nn.Parameter(torch.randn(horizon, dim) * 0.02)
-        self.token_type = nn.Embedding(TOKEN_TYPES * n_levels, dim)
+        self.token_type = nn.Embedding(TOKEN_TYPES, dim)
         self.blocks = nn.ModuleList(Block(dim, n_heads, dim_feedforward, dropout) for _ in range(n_layers))
         # A scalar head turns the final norm's bias into a constant energy offset, invisible to grad_s E.
         self.norm = nn.LayerNorm(dim, bias=head == "ae")
@@ -201,13 +197,11 @@ def boundary_mask(
     state_dim: int,
     prefix_length: int,
     goal_dims: Tensor | None = None,
-    level: Tensor | int = 0,
 ) -> tuple[Tensor, Tensor]:
     """The mask M of Eq. 5 per element (True = free) and the token types, for one goal index per row.
 
     The prefix tokens and the goal token (on ``goal_dims``: (D,) or one row per sample (B, D); all dims when
-    None) are fixed; everything else, tokens after the goal included, is free. ``level`` (an int or (B,)) shifts
-    the token types to that planning level's.
+    None) are fixed; everything else, tokens after the goal included, is free.
     """
     b, device = goal_index.shape[0], goal_index.device
     positions = torch.arange(horizon, device=device)
@@ -215,7 +209,6 @@ def boundary_mask(
     token_types = torch.full((b, horizon), TOKEN_FREE, dtype=torch.long, device=device)
     token_types[is_goal] = TOKEN_GOAL
     token_types[:, :prefix_length] = TOKEN_PREFIX
-    token_types = token_types + TOKEN_TYPES * torch.as_tensor(level, device=device).reshape(-1, 1)
     free = torch.ones(b, horizon, state_dim, dtype=torch.bool, device=device)
     free[:, :prefix_length] = False
     goal_fixed = torch.ones(state_dim, dtype=torch.bool, device=device) if goal_dims is None else goal_dims

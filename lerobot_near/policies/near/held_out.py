@@ -10,8 +10,6 @@ episodes the model never saw (the ``-val`` dataset), normalized exactly as the p
   planning from pure noise as inference does (Eq. 9-11, goal clamped at the last token on the goal dims),
   per group of task-space dims (effector position, gripper, the objects a success test reads; cube-single's
   cube position also as ``cube_xyz``) and over all dims that vary.
-- ``plan_waypoint_r2`` (coarse-to-fine planning, ``coarse_stride``): the same for the coarse plan's waypoint, the
-  state the fine plan is sent to, against the true state that many env steps ahead (goal at the last coarse token).
 """
 
 from __future__ import annotations
@@ -87,16 +85,6 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
             energy, window[:, :p], window[:, -1], [cfg.horizon - 1], cfg.horizon, policy.step_size.detach(),
             cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask, energy_grad=cfg.energy_grad,
         ).trajectory  # fmt: skip
-        waypoint = None
-        if cfg.coarse_stride:
-            offsets = torch.tensor(cfg.coarse_token_offsets, device=device)
-            coarse_window = memory.gather(frames_with(cfg.coarse_token_offsets[-1]), offsets)
-            coarse_plan = plan(
-                energy, coarse_window[:, :1], coarse_window[:, -1], [cfg.horizon - 1], cfg.horizon,
-                policy.step_size.detach(), cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask,
-                energy_grad=cfg.energy_grad, level=1,
-            ).trajectory  # fmt: skip
-            waypoint = coarse_plan[:, cfg.waypoint_index], coarse_window[:, cfg.waypoint_index]
     names = meta.features[OBS_STATE].get("names")
     groups = state_groups(list(names)) if names and len(names) == cfg.state_dim else {}
 
@@ -108,12 +96,10 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
         return out
 
     plan_r2 = grouped_r2(planned[:, p], window[:, p])
-    extra = {"plan_waypoint_r2": grouped_r2(*waypoint)} if waypoint is not None else {}
     return {
         "dataset_root": str(dataset_root),
         "n_samples": n_samples,
         "inverse_dynamics_r2": id_r2,
         "inverse_dynamics_r2_mean": {j: round(float(np.mean(v)), 4) for j, v in id_r2.items()},
         "plan_next_token_r2": plan_r2,
-        **extra,
     }

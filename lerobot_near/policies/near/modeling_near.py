@@ -50,7 +50,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             dim_feedforward=config.dim_feedforward,
             dropout=config.dropout,
             head=config.energy_head,
-            n_levels=2 if config.coarse_stride else 1,
         )
         self.inverse_dynamics = InverseDynamics(d, a, tuple(config.inverse_dynamics_hidden_dims))
         log_eta = torch.tensor(math.log(config.refine_step_size))
@@ -64,21 +63,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             goal_dims[list(config.goal_dims)] = True
         self.register_buffer("goal_dim_mask", goal_dims, persistent=False)
         self.register_buffer("token_offsets", torch.tensor(config.token_offsets), persistent=False)
-        if config.object_subgoals:
-            masks = torch.zeros(len(config.subgoal_dims), d, dtype=torch.bool)
-            for g, dims in enumerate(config.subgoal_dims):
-                masks[g, list(dims)] = True
-            self.register_buffer("subgoal_masks", masks, persistent=False)
-            self.register_buffer("subgoal_radii", torch.tensor(config.subgoal_radii), persistent=False)
-            # Raw state units per normalized unit, to test a group against its success radius: kept in the config
-            # (inference has no dataset stats), filled from the training dataset's stats; NaN until then.
-            if config.subgoal_state_scale is None and dataset_stats is not None:
-                config.subgoal_state_scale = self._state_scale(dataset_stats).tolist()
-            scale = config.subgoal_state_scale
-            scale = torch.full((d,), float("nan")) if scale is None else torch.tensor(scale, dtype=torch.float32)
-            self.register_buffer("state_scale", scale, persistent=False)
-        if config.coarse_stride:
-            self.register_buffer("coarse_offsets", torch.tensor(config.coarse_token_offsets), persistent=False)
         # (token, distance) to head for at each step between two plans (Eq. 13), fixed by the config
         self._action_targets = [config.next_token(s) for s in range(config.n_action_steps)]
         if config.use_ema:
@@ -96,12 +80,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             self.memory = self._load_memory(dataset_meta, dataset_stats)
         self.reset()
 
-    def _state_scale(self, dataset_stats) -> Tensor:
-        d = self.config.state_dim
-        mode = self.config.normalization_mapping["STATE"]
-        normalize = feature_normalizer(dataset_stats, OBS_STATE, mode, self.config.state_std_floor)
-        return 1.0 / (normalize(torch.ones(d)) - normalize(torch.zeros(d)))
-
     def _check_episode_lengths(self, dataset_meta) -> None:
         """Every training window spans ``drop_n_last_frames + 1`` frames of one episode: say which episodes
         cannot hold one (LeRobot's sampler skips them, or fails with a generic message if none is left)."""
@@ -116,7 +94,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             f"{short[:10]}{' ...' if len(short) > 10 else ''} of {dataset_meta.repo_id} are shorter"
         )
         fix = (
-            "lower --policy.horizon, --policy.state_stride or --policy.future_offsets, or collect longer episodes "
+            "lower --policy.horizon or --policy.state_stride, or collect longer episodes "
             "(lerobot-near-collect --episode_length)"
         )
         if len(short) == len(lengths):
@@ -197,13 +175,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         b, device = state.shape[0], state.device
 
         # Eq. 1: a strided sub-trajectory around the sampled frame; prefix and one future goal stay fixed.
-        level, window_index, offsets, goal_dims = self._training_windows(memory, index)
-        target = memory.gather(window_index, offsets)  # (B, L, D)
+        target = memory.gather(index, self.token_offsets)  # (B, L, D)
         lo, hi = cfg.goal_index_bounds
         goal_index = torch.randint(lo, hi + 1, (b,), device=device)
-        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, goal_dims, level)
-        if cfg.far_goal_prob:
-            target = self._with_far_goals(memory, index, target, goal_index, free)
+        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, self.goal_dim_mask)
 
         # Eq. 3: corrupt the free states, alpha ~ logit-normal, with a share of pure noise (alpha = 0).
         alpha = torch.sigmoid(cfg.alpha_logit_mean + cfg.alpha_logit_std * torch.randn(b, device=device))
@@ -244,42 +219,6 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             "refine_steps": n_refine,
         }
         return (loss.mean() if reduction == "mean" else loss), logs
-
-    def _with_far_goals(self, memory: StateMemory, index: Tensor, target: Tensor, goal_index: Tensor, free: Tensor):
-        """``far_goal_prob`` of the rows get, on the goal token's fixed dims, the state of a frame drawn uniformly
-        between the token's own offset (exclusive) and ``far_goal_max_offset`` ahead (clamped to the episode)."""
-        cfg, b = self.config, index.shape[0]
-        rows = torch.arange(b, device=index.device)
-        near = self.token_offsets[goal_index]
-        ahead = near + 1 + (torch.rand(b, device=index.device) * (cfg.far_goal_max_offset - near)).long()
-        far_state = memory.gather(index, ahead[:, None])[:, 0]
-        far = (torch.rand(b, device=index.device) < cfg.far_goal_prob)[:, None] & ~free[rows, goal_index]
-        target[rows, goal_index] = torch.where(far, far_state, target[rows, goal_index])
-        return target
-
-    def _training_windows(self, memory: StateMemory, index: Tensor):
-        """Per sample: its planning level, the frame its window starts at, the window's token offsets and the
-        goal's fixed dims ((D,) shared, (B, D) per sample or None for all). One level: the fine windows as
-        sampled. With ``coarse_stride``: a share of coarse windows, moved to frames with room for their span, and
-        a share of fine windows whose goal fixes every dim, as the waypoints of coarse-to-fine planning do."""
-        cfg, b, device = self.config, index.shape[0], index.device
-        if cfg.object_subgoals:
-            one = torch.rand(b, device=device) < cfg.subgoal_prob
-            group = self.subgoal_masks[torch.randint(len(self.subgoal_masks), (b,), device=device)]
-            everything = self.goal_dim_mask if self.goal_dim_mask is not None else torch.ones_like(group[0])
-            return 0, index, self.token_offsets, torch.where(one[:, None], group, everything[None, :])
-        if not cfg.coarse_stride:
-            return 0, index, self.token_offsets, self.goal_dim_mask
-        coarse = torch.rand(b, device=device) < cfg.coarse_batch_fraction
-        window_index = torch.where(
-            coarse, memory.respread(index, cfg.drop_n_last_frames, cfg.coarse_token_offsets[-1]), index
-        )
-        offsets = torch.where(coarse[:, None], self.coarse_offsets, self.token_offsets)
-        goal_dims = self.goal_dim_mask
-        if goal_dims is not None:
-            whole = ~coarse & (torch.rand(b, device=device) < cfg.waypoint_goal_prob)
-            goal_dims = goal_dims[None, :] | whole[:, None]
-        return coarse.long(), window_index, offsets, goal_dims
 
     # ------------------------------------------------------------------------------------------------
     # Inference (Eq. 9-13)
@@ -328,14 +267,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         with torch.inference_mode(False):
             prefix, goal = self._prefix().clone(), goal.clone()
             goal_dims = None if self.goal_dim_mask is None else self.goal_dim_mask.clone()
-            if cfg.coarse_stride:
-                return self._coarse_to_fine_plan(prefix, goal, goal_dims)
-            if cfg.object_subgoals:
-                return self._subgoal_plan(prefix, goal, goal_dims, previous)
             if cfg.warm_start_alpha is not None and previous is not None:
                 init, goal_indices = self._warm_start(previous)
-                return self._plan_level(prefix, goal, goal_indices, goal_dims, level=0, init=init)
-            return self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
+                return self._plan_toward(prefix, goal, goal_indices, goal_dims, init=init)
+            return self._plan_toward(prefix, goal, cfg.planning_goal_indices, goal_dims)
 
     def _warm_start(self, previous: Plan) -> tuple[Tensor, Tensor]:
         """The previous plan moved on by the tokens elapsed since (its last token repeated at the end), and the
@@ -349,9 +284,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         goal_indices = (previous.chosen_goal_index[:, None] - shift + offsets).clamp(min(allowed), max(allowed))
         return init, goal_indices
 
-    def _plan_level(
-        self, prefix: Tensor, goal: Tensor, goal_indices, goal_dims, level: int, init: Tensor | None = None
-    ) -> Plan:
+    def _plan_toward(self, prefix: Tensor, goal: Tensor, goal_indices, goal_dims, init: Tensor | None = None) -> Plan:
         cfg = self.config
         return plan(
             self._acting_modules()[0],
@@ -364,77 +297,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             cfg.samples_per_candidate,
             goal_dims,
             cfg.energy_grad,
-            level,
             init,
             cfg.warm_start_alpha or 0.0,
-        )
-
-    def _coarse_to_fine_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None) -> Plan:
-        """The coarse plan picks when the goal is reached (Eq. 12 over coarse goal indices). Rows whose goal
-        falls inside the fine window plan toward it as with one level; the others toward the coarse plan's
-        waypoint, a whole state held at the fine token of the same env time."""
-        cfg = self.config
-        coarse = self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=1)
-        far = self.coarse_offsets[coarse.chosen_goal_index] > self.token_offsets[-1]
-        n_far = int(far.sum())
-        direct = via = None
-        if n_far < len(far):
-            direct = self._plan_level(prefix, goal, cfg.planning_goal_indices, goal_dims, level=0)
-        if n_far:
-            waypoint = coarse.trajectory[:, cfg.waypoint_index].to(goal.dtype)
-            via = self._plan_level(prefix, waypoint, [cfg.waypoint_fine_index], None, level=0)
-        if direct is None or via is None:
-            chosen = via if direct is None else direct
-        else:
-            chosen = Plan(
-                trajectory=torch.where(far[:, None, None], via.trajectory, direct.trajectory),
-                energies=direct.energies,
-                goal_indices=direct.goal_indices,
-                chosen_goal_index=torch.where(far, via.chosen_goal_index, direct.chosen_goal_index),
-            )
-        chosen.coarse, chosen.via_waypoint = coarse, far
-        return chosen
-
-    def unfinished_groups(self, state: Tensor, goal: Tensor) -> Tensor:
-        """(B, G) bool: the object groups of normalized ``state`` not yet within their success radius of ``goal``."""
-        if torch.isnan(self.state_scale).any():
-            raise RuntimeError(
-                "object_subgoals tests each object against its success radius in the dataset's units, but this "
-                "policy's config has no subgoal_state_scale (it was built without the dataset's stats, or trained "
-                "without object_subgoals): train with --policy.object_subgoals=true, or evaluate without it."
-            )
-        gap = ((state - goal) * self.state_scale).square()
-        distance = (gap[:, None, :] * self.subgoal_masks).sum(dim=-1).sqrt()
-        return distance > self.subgoal_radii
-
-    def _subgoal_plan(self, prefix: Tensor, goal: Tensor, goal_dims: Tensor | None, previous: Plan | None) -> Plan:
-        """Eq. 12 over goal indices x the object groups not yet at their goal: one plan per group clamps only
-        that group's goal; each row takes its lowest-energy plan among its unfinished groups (all goal dims
-        when none is left). With ``subgoal_commit`` a row whose previous object is unfinished plans for it alone."""
-        cfg = self.config
-        unfinished = self.unfinished_groups(prefix[:, -1], goal)
-        if cfg.subgoal_commit and previous is not None and previous.subgoal is not None:
-            last = previous.subgoal.clamp(min=0)[:, None]
-            keep = (previous.subgoal >= 0) & unfinished.gather(1, last)[:, 0]
-            only = torch.zeros_like(unfinished).scatter_(1, last, True)
-            unfinished = torch.where(keep[:, None], only, unfinished)
-        # one option per object some row still has to move, and the whole goal for the rows that are done
-        done = ~unfinished.any(dim=1)
-        options = [(g, self.subgoal_masks[g], unfinished[:, g]) for g in unfinished.any(dim=0).nonzero()[:, 0].tolist()]
-        if done.any():
-            options.append((-1, goal_dims, done))
-        plans = [self._plan_level(prefix, goal, cfg.planning_goal_indices, dims, level=0) for _, dims, _ in options]
-        best = torch.stack([p.energies.flatten(1).amin(dim=1) for p in plans], dim=1)  # (B, options)
-        best = best.masked_fill(~torch.stack([allowed for _, _, allowed in options], dim=1), float("inf"))
-        pick = best.argmin(dim=1)
-        rows = torch.arange(len(pick), device=pick.device)
-        groups = torch.as_tensor([g for g, _, _ in options], device=pick.device)
-        return Plan(
-            trajectory=torch.stack([p.trajectory for p in plans], dim=1)[rows, pick],
-            energies=torch.stack([p.energies for p in plans], dim=1)[rows, pick],
-            goal_indices=plans[0].goal_indices,
-            chosen_goal_index=torch.stack([p.chosen_goal_index for p in plans], dim=1)[rows, pick],
-            subgoal=groups[pick],
         )
 
     def _act(self, state: Tensor, plan_: Plan, steps_since_plan: int) -> Tensor:
@@ -462,24 +326,12 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                     "energies": self._plan.energies.cpu(),
                     "goal_indices": self._plan.goal_indices.cpu(),
                     "chosen_goal_index": self._plan.chosen_goal_index.cpu(),
-                    **self._coarse_log(self._plan),
-                    **({} if self._plan.subgoal is None else {"subgoal": self._plan.subgoal.cpu()}),
                 }
             )
         action = self._act(state, self._plan, self._steps_since_plan)
         self._steps_since_plan += 1
         self._episode_step += 1
         return action
-
-    @staticmethod
-    def _coarse_log(plan_: Plan) -> dict:
-        if plan_.coarse is None:
-            return {}
-        return {
-            "coarse_energies": plan_.coarse.energies.cpu(),
-            "coarse_chosen_goal_index": plan_.coarse.chosen_goal_index.cpu(),
-            "via_waypoint": plan_.via_waypoint.cpu(),
-        }
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

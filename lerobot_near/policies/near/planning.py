@@ -22,11 +22,6 @@ class Plan:
     energies: Tensor  # (B, C, N) final energy of every candidate t_g and noise draw
     goal_indices: Tensor  # (C,) candidate t_g, or (B, C): each row's own
     chosen_goal_index: Tensor  # (B,) t_g of tau*
-    # coarse-to-fine planning (NEaRConfig.coarse_stride): the coarse plan, and which rows head for its waypoint
-    coarse: Plan | None = None
-    via_waypoint: Tensor | None = None  # (B,) bool
-    # object subgoals (NEaRConfig.object_subgoals): the object group each row's plan clamps (-1: every goal dim)
-    subgoal: Tensor | None = None
 
 
 def plan(
@@ -40,14 +35,13 @@ def plan(
     samples_per_candidate: int = 1,
     goal_dims: Tensor | None = None,
     energy_grad: str = "autograd",
-    level: int = 0,
     init: Tensor | None = None,
     init_alpha: float = 0.0,
 ) -> Plan:
     """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row.
 
     ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,): the goal's fixed dims
-    (None: all). ``level``: the planning level (0 fine, 1 coarse: NEaRConfig.coarse_stride). ``init`` (B, L, D):
+    (None: all). ``init`` (B, L, D):
     free states start at sqrt(init_alpha) init + sqrt(1 - init_alpha) eps (a warm start) instead of noise."""
     b, p, d = prefix.shape
     candidates = torch.as_tensor(goal_indices, device=prefix.device)
@@ -58,7 +52,7 @@ def plan(
     fixed = prefix.new_zeros(rows, horizon, d)
     fixed[:, :p] = prefix.repeat_interleave(c * n, dim=0)
     fixed[torch.arange(rows, device=prefix.device), goal_index] = goal.repeat_interleave(c * n, dim=0)
-    free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims, level)
+    free, token_types = boundary_mask(goal_index, horizon, d, p, goal_dims)
     noise = torch.randn_like(fixed)  # Eq. 9: masked states are pure noise
     if init is not None:
         noise = init_alpha**0.5 * init.repeat_interleave(c * n, dim=0) + (1 - init_alpha) ** 0.5 * noise
