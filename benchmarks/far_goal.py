@@ -2,6 +2,8 @@
 
     python -m benchmarks.far_goal --policy_path=<near_graph folder> --task=puzzle-3x3-play-v0 \\
         --val_root=<data>/lerobot/puzzle-3x3-play-1000ep-val --n_episodes=10 --out=benchmarks/reports/cpu-1h/far_goal/x.json
+    python -m benchmarks.far_goal --dataset_root=<data>/lerobot/puzzle-3x3-play-1000ep --task=puzzle-3x3-play-v0 \\
+        --val_root=<...>-val --n_episodes=0 --out=...   # the graph alone, before any NEaR is trained
 
 1. The graph as a distance: Spearman correlation of its cost-to-go with the true steps between two frames of one
    held-out episode (and the share of such pairs it has no path for).
@@ -47,6 +49,19 @@ def graph_spearman(policy, pre_stats: dict, val_root: str, pairs: int = 2000, ma
     return {"pairs": int(len(cost)), "no_path": float(1 - finite.mean()), "spearman": float(rho), "max_gap": max_gap}
 
 
+def graph_from_dataset(root: str):
+    """A near_graph policy (untrained NEaR) built on a training dataset: its graph, the stats, the build seconds."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+
+    meta = LeRobotDatasetMetadata(repo_id=f"local/{Path(root).name}", root=root)
+    started = time.perf_counter()
+    policy = make_policy(NEaRGraphConfig(device="cpu", goal_groups=["objects"]), ds_meta=meta)
+    return policy, meta.stats, time.perf_counter() - started
+
+
 def subgoal_reach(plan_log: list[dict], row: int, n_calls: int) -> tuple[int, int]:
     """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls."""
     handed = reached = 0
@@ -62,7 +77,8 @@ def subgoal_reach(plan_log: list[dict], row: int, n_calls: int) -> tuple[int, in
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy_path", required=True)
+    p.add_argument("--policy_path", default=None, help="a near_graph checkpoint folder")
+    p.add_argument("--dataset_root", default=None, help="instead: build the graph from this training dataset alone")
     p.add_argument("--task", required=True, help="OGBench env, e.g. puzzle-3x3-play-v0")
     p.add_argument("--val_root", default=None, help="the held-out split (LeRobotDataset folder) for the distance check")
     p.add_argument("--n_episodes", type=int, default=10, help="per task")
@@ -82,6 +98,18 @@ def main(argv: list[str] | None = None) -> dict:
     from lerobot_near.envs import OGBenchEnvConfig
     from lerobot_near.policies.near_graph.build import checkpoint_state_stats
 
+    if (args.policy_path is None) == (args.dataset_root is None):
+        p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")
+    if args.dataset_root:
+        policy, stats, build_s = graph_from_dataset(args.dataset_root)
+        result = {"dataset_root": args.dataset_root, "task": args.task, "graph_build_s": build_s,
+                  "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges}}  # fmt: skip
+        if args.val_root:
+            result["distance"] = graph_spearman(policy, stats, args.val_root)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=1))
+        print(json.dumps(result))
+        return result
     policy = get_policy_class("near_graph").from_pretrained(args.policy_path).eval()
     for item in filter(None, args.policy_overrides.split(",")):
         key, value = item.split("=", 1)

@@ -267,3 +267,15 @@ def test_lerobot_eval_runs_the_graph_checkpoint_by_path(near_checkpoint, tiny_da
     missing = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
                              capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
     assert missing.returncode != 0 and "--dataset_root" in missing.stderr and "--output_dir" in missing.stderr
+
+
+def test_the_go_no_go_counts_a_subgoal_as_reached_when_a_later_call_starts_in_it():
+    from benchmarks.far_goal import subgoal_reach
+
+    def call(node, sub):
+        return {"node": torch.tensor([node]), "subgoal_node": torch.tensor([sub])}
+
+    # handed 4 (then 4 again: the same one), reached; handed 7, never reached; then the goal itself (GOAL)
+    log = [call(1, 4), call(2, 4), call(4, 7), call(5, 7), call(6, GOAL), call(8, GOAL)]
+    assert subgoal_reach(log, row=0, n_calls=len(log)) == (2, 1)
+    assert subgoal_reach(log, row=0, n_calls=2) == (1, 0)  # the episode ended before node 4
