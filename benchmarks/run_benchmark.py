@@ -72,7 +72,7 @@ BUDGETS = {
     ),
     "cpu": Budget(
         train_episodes=200, val_episodes=20, seeds=[0, 1, 2], eval_episodes=10, curve_episodes=4,
-        # the baselines see as many training samples as NEaR (256k), not as many minutes: see README
+        # the baselines see as many training samples as NEaR (256k), not as many minutes: benchmarks/reports/cpu/README.md
         steps={"near": 4000, "gcbc": 1000, "gciql": 1000}, batch_size={"near": 64, "gcbc": 256, "gciql": 256},
         checkpoints=4, diagnose_episodes=4,
     ),

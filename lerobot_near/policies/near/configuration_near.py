@@ -6,7 +6,7 @@ Token k of a planning window holds the state at env time ``t + (k - (P - 1)) * s
 is free (refined). The paper gives no hyperparameters; the defaults follow the measured starting point in
 the project's method notes (IRED/EBT-style energy, Diffusion-Veteran-style strided state tokens).
 
-Departures from the paper's description (measured effects: README "Departures", benchmarks/reports/):
+Departures from the paper's description (measured effects: benchmarks/reports/README.md):
 
 * ``energy_head="ae"``: E = 0.5 ||s - f(s; M)||^2, a scalar energy built from a denoiser's output, instead of a
   linear scalar head (``"scalar"``, kept as an option): O(1) gradients at initialisation, bounded below.

@@ -39,7 +39,7 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Each training step uses batch_size x batch_multiplier frames: LeRobot's loader delivers batch_size, and
     # the rest are drawn uniformly (with replacement, like OGBench's sampler) from the in-memory dataset and
     # normalized exactly like the batch. LeRobot's per-frame loader cost is most of a baseline MLP step
-    # (README "Baselines"), so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per
+    # (benchmarks/reports/cpu-1h/README.md), so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per
     # step; the samples a step trains on are batch_size x batch_multiplier.
     batch_multiplier: int = 1
 
