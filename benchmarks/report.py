@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from benchmarks.datasets import SUITE, SUITE_REFERENCES, dataset_order
-from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.core.atomic import write_text_atomic
 
 if TYPE_CHECKING:
     from benchmarks.run_benchmark import Budget

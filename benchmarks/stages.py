@@ -24,7 +24,7 @@ import numpy as np
 
 from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
 from benchmarks.datasets import config_name, env_id, split_dataset
-from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
 # The calibration's probes: a short one that fills torch.compile's cache, then a long one whose own log lines time

@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 
 from benchmarks.common import evaluate, subprocess_env
-from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.core.atomic import write_text_atomic
 
 
 def parse_setting(text: str) -> tuple[str, tuple[str, ...]]:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_near.datasets.atomic import write_text_atomic
+from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.datasets.npz_format import episode_bounds
 from lerobot_near.envs.layout import distances_in_radii as moves
 from lerobot_near.envs.layout import goal_object_groups

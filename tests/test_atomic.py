@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_near.datasets import atomic
-from lerobot_near.datasets.atomic import (
+from lerobot_near.core import atomic
+from lerobot_near.core.atomic import (
     OutputExistsError,
     OutputLockedError,
     atomic_outputs,
@@ -43,7 +43,7 @@ def _write_pair_in_subprocess(tmp_path: Path, label: str, kill_at: str | None) -
     code = textwrap.dedent(f"""
         import os
         from pathlib import Path
-        from lerobot_near.datasets import atomic
+        from lerobot_near.core import atomic
         atomic._commit_fault_hook = lambda label: os._exit(9) if label == {kill_at!r} else None
         dests = [Path({str(tmp_path / "ds")!r}), Path({str(tmp_path / "ds-val")!r})]
         with atomic.atomic_outputs(dests, True, atomic.is_lerobot_dataset) as tmps:
@@ -78,7 +78,7 @@ def test_a_write_killed_before_its_commit_leaves_the_old_pair_and_its_temporarie
     code = textwrap.dedent(f"""
         import os
         from pathlib import Path
-        from lerobot_near.datasets import atomic
+        from lerobot_near.core import atomic
         dests = [Path({str(tmp_path / "ds")!r}), Path({str(tmp_path / "ds-val")!r})]
         with atomic.atomic_outputs(dests, True) as tmps:
             tmps[0].mkdir(); (tmps[0] / "half").write_text("x")

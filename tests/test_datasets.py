@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.datasets import collect as collect_mod
 from lerobot_near.datasets import convert as convert_mod
-from lerobot_near.datasets.atomic import OutputExistsError
 from lerobot_near.datasets.collect import CollectConfig, collect_dataset
 from lerobot_near.datasets.convert import (
     FPS,

@@ -14,8 +14,8 @@ import pytest
 import torch
 from helpers import tiny_config
 
+from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.core.errors import CheckpointError, ConfigError
-from lerobot_near.datasets.atomic import OutputExistsError
 from lerobot_near.policies.near_graph.build import BuildGraphConfig, build_graph_checkpoint
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
 from lerobot_near.policies.near_graph.graph import GOAL, GoalGraph

@@ -11,7 +11,7 @@ import pytest
 import torch
 from helpers import make_tiny_policy, train
 
-from lerobot_near.datasets.atomic import OutputExistsError
+from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.policies.near import release
 from lerobot_near.policies.near.modeling_near import NEaRPolicy
 

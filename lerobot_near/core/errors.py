@@ -13,3 +13,7 @@ class ConfigError(Exception):
 
 class CheckpointError(ValueError):
     """A checkpoint folder cannot give the policy its config describes; the message names the file."""
+
+
+class DatasetFormatError(ValueError):
+    """Input or output that does not match the OGBench layout; the message names the problem and the fix."""

@@ -51,14 +51,19 @@ def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: 
     raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
 
 
-def _envs_named(width: int) -> str:
-    """' (OGBench's cube-double-v0)' for a width that OGBench's envs have, else ''."""
-    try:
-        from lerobot_near.envs.ogbench import envs_with_state_dim
+# Envs that know their state widths register a function width -> [env names] here (lerobot_near.envs does), so a
+# width mismatch can name the env the input came from without core knowing any env.
+STATE_WIDTH_HINTS: list = []
 
-        envs = envs_with_state_dim(width)
-    except Exception:  # the message must not fail: it only adds a hint
-        return ""
+
+def _envs_named(width: int) -> str:
+    """' (OGBench's cube-double-v0)' for a width that a registered env family has, else ''."""
+    envs = []
+    for hint in STATE_WIDTH_HINTS:
+        try:
+            envs += hint(width)
+        except Exception:  # the message must not fail: it only adds a hint
+            continue
     return f" (OGBench's {' or '.join(envs)})" if envs else ""
 
 

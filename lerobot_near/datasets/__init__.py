@@ -8,7 +8,7 @@ share. The val split is always its own dataset: ``<root>-val`` / ``<repo_id>-val
 Heavy imports (MuJoCo, LeRobot) happen inside the functions, so importing this package is cheap.
 """
 
-from lerobot_near.datasets.atomic import OutputExistsError
+from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.datasets.collect import CollectConfig, collect_dataset
 from lerobot_near.datasets.convert import (
     ConvertConfig,

@@ -37,8 +37,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_near.datasets.atomic import atomic_outputs, check_free, is_regular_file
-from lerobot_near.datasets.cli import run_cli
+from lerobot_near.core.atomic import atomic_outputs, check_free, is_regular_file
+from lerobot_near.core.cli import run_cli
 from lerobot_near.datasets.npz_format import NpzLayout, episode_bounds, save_npz, val_path_for
 from lerobot_near.envs.layout import group_of
 

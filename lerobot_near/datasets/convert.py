@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_near.datasets.atomic import atomic_outputs, check_free, is_lerobot_dataset
-from lerobot_near.datasets.cli import run_cli
+from lerobot_near.core.atomic import atomic_outputs, check_free, is_lerobot_dataset
+from lerobot_near.core.cli import run_cli
 from lerobot_near.datasets.npz_format import (
     ACTION_DIM,
     ACTION_NAMES,

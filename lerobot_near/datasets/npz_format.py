@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_near.core.errors import DatasetFormatError  # noqa: F401  (raised here; re-exported for callers)
 from lerobot_near.envs.layout import ACTION_NAMES, dims_of_groups
 
 
@@ -72,9 +73,6 @@ class NpzLayout:
 
 ACTION_DIM = len(ACTION_NAMES)
 
-
-class DatasetFormatError(ValueError):
-    """Input or output that does not match the OGBench layout; the message names the problem and the fix."""
 
 
 def val_path_for(train_path: str | Path) -> Path:

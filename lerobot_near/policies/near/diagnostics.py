@@ -26,11 +26,11 @@ import numpy as np
 import torch
 from lerobot.utils.constants import OBS_STATE
 
+from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.cli import run_cli
 from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.datasets.atomic import write_text_atomic
-from lerobot_near.datasets.cli import run_cli
 from lerobot_near.envs.layout import distances_in_radii, goal_object_groups
 from lerobot_near.envs.ogbench import describe
 

@@ -21,10 +21,10 @@ from pathlib import Path
 
 import torch
 
+from lerobot_near.core.atomic import atomic_outputs, check_free, write_text_atomic
 from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.datasets.atomic import atomic_outputs, check_free, write_text_atomic
-from lerobot_near.datasets.cli import run_cli
 
 MODEL_CARD = "README.md"
 TRAIN_CONFIG = "train_config.json"

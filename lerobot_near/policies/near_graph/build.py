@@ -20,9 +20,9 @@ from pathlib import Path
 import torch
 from lerobot.utils.constants import OBS_STATE
 
+from lerobot_near.core.atomic import atomic_outputs
+from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
-from lerobot_near.datasets.atomic import atomic_outputs
-from lerobot_near.datasets.cli import run_cli
 
 TRAIN_CONFIG = "train_config.json"
 

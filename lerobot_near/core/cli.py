@@ -5,8 +5,7 @@ import logging
 import sys
 from collections.abc import Callable
 
-from lerobot_near.core.errors import CheckpointError, ConfigError
-from lerobot_near.datasets.npz_format import DatasetFormatError
+from lerobot_near.core.errors import CheckpointError, ConfigError, DatasetFormatError
 
 # FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError and OutputLockedError.
 EXPECTED_ERRORS = (DatasetFormatError, FileNotFoundError, FileExistsError, CheckpointError, ConfigError)
