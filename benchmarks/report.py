@@ -7,15 +7,12 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from benchmarks.budgets import Budget
 from benchmarks.datasets import SUITE, SUITE_REFERENCES, dataset_order
 from lerobot_near.core.atomic import write_text_atomic
-
-if TYPE_CHECKING:
-    from benchmarks.run_benchmark import Budget
 
 METHODS = ("near", "gcbc", "gciql")
 # Published success (%) on cube-single, OGBench protocol (8 seeds); see ../shared/reference/ogbench.md.
