@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import common, report, run_benchmark, stages
+from benchmarks import calibration, common, report, run_benchmark, stages
 from lerobot_near import hardware
 
 LINE = (
@@ -280,6 +280,7 @@ def _calibration_run(tmp_path, monkeypatch, probe_log):
         Path(flag["--output_dir"]).mkdir(parents=True)
 
     monkeypatch.setattr(stages, "run", fake_run)
+    monkeypatch.setattr(calibration, "run", fake_run)  # the probes
     monkeypatch.setattr(stages.time, "perf_counter", lambda: clock[0])
     monkeypatch.setattr(stages.time, "time", lambda: clock[0])
     (tmp_path / "run").mkdir()
