@@ -15,9 +15,9 @@ SUITE = (
 DATASETS = CUBE_SINGLE + SUITE
 DATASET_TYPES = ("play", "noisy")
 
-# Success (%) on the standard goal-conditioned protocol (5 tasks x 50 episodes), from
-# ../shared/reference/ogbench-suite.md §3: OGBench's GCIQL (Table 2: 1M steps x 1024 on a GPU, 8 seeds) and the
-# strongest number known for the dataset, with its method.
+# Success (%) on the standard goal-conditioned protocol (5 tasks x 50 episodes), from the papers: OGBench's GCIQL
+# (arXiv:2410.20092, Table 2: 1M steps x 1024 on a GPU, 8 seeds) and the strongest number known for the dataset,
+# with its method (that method's paper).
 SUITE_REFERENCES = {
     "cube-double-play": {"gciql_ogbench": "40 ± 5", "best": "60 ± 4", "best_method": "GCIVL + dual goal repr."},
     "scene-play": {"gciql_ogbench": "51 ± 4", "best": "90", "best_method": "CTA"},

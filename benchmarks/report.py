@@ -15,7 +15,7 @@ from benchmarks.datasets import SUITE, SUITE_REFERENCES, dataset_order
 from lerobot_near.core.atomic import write_text_atomic
 
 METHODS = ("near", "gcbc", "gciql")
-# Published success (%) on cube-single, OGBench protocol (8 seeds); see ../shared/reference/ogbench.md.
+# Published success (%) on cube-single, OGBench protocol (8 seeds): the NEaR paper's and OGBench's (arXiv:2410.20092).
 REFERENCES = {
     "GCBC (OGBench)": {"play": "6 ± 2", "noisy": "8 ± 3"},
     "GCIVL (OGBench)": {"play": "53 ± 4", "noisy": "71 ± 9"},
@@ -158,8 +158,9 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         return []
     return [
         "", "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a GPU, "
-        "8 seeds; ../shared/reference/ogbench-suite.md). A recipe's seeds are pooled across machines (each seed's "
-        "success and CPU in brackets: the hour held 1.4-1.9× more steps on the AMX Xeon in bf16 than on the avx2 EPYC in fp32):", "",
+        "8 seeds; OGBench's paper, arXiv:2410.20092, Table 2). A recipe's seeds are pooled across machines (each "
+        "seed's success and CPU in brackets: one hour holds as many steps as the machine fits, so read them beside "
+        "the runs' step counts):", "",
         "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |",
         "|---|---|---|---|---|---|",
         *rows,

@@ -70,7 +70,7 @@ def test_eval_horizon_and_widths_come_from_ogbench():
         u = make_ogbench(resolve_task(env)).unwrapped
         assert (spec.qpos_dim, spec.qvel_dim) == (u._model.nq, u._model.nv)
         assert spec.num_buttons == getattr(u, "_num_buttons", 0)
-    # the published horizons (../shared/reference/ogbench-suite.md §1b)
+    # the published horizons (OGBench's env registrations: max_episode_steps per env)
     assert [describe(e).max_episode_steps for e in SUITE_ENVS] == [500, 750, 500]
 
 
