@@ -48,10 +48,10 @@ def training_batch(policy: NEaRPolicy, batch_size: int, device: str) -> dict:
     return {OBS_STATE: memory.states[index].to(device), ACTION: torch.rand(batch_size, 5, device=device) * 2 - 1, "index": index.to(device)}
 
 
-def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_amp: bool) -> float:
-    """FLOPs of one training step (forward, the refinement's second-order autograd, backward): every op
-    dispatched, counted with torch's FLOP formulas (matmuls, which dominate). FlopCounterMode itself cannot be
-    used: its module hooks break ``autograd.grad`` inside the step."""
+def count_flops(fn) -> float:
+    """FLOPs of running ``fn()``: every op dispatched, counted with torch's FLOP formulas (matmuls and
+    convolutions, which dominate). FlopCounterMode itself cannot be used: its module hooks break
+    ``autograd.grad`` inside NEaR's step."""
     from torch.utils._python_dispatch import TorchDispatchMode
     from torch.utils.flop_counter import flop_registry
 
@@ -64,16 +64,26 @@ def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_a
                 self.total += flop_registry[func._overloadpacket](*args, **(kwargs or {}), out_val=out)
             return out
 
-    policy.train()
-    batch = training_batch(policy, batch_size, device)
     # eager under the counter: compiling the gradient inside a dispatch mode left it running eager for the rest of
     # the process (a later --profile then timed ~350 eager ops a step instead of the compiled graphs)
     with torch.compiler.set_stance("force_eager"), Counter() as counter:
+        fn()
+    return float(counter.total)
+
+
+def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_amp: bool) -> float:
+    """FLOPs of one training step (forward, the refinement's second-order autograd, backward)."""
+    policy.train()
+    batch = training_batch(policy, batch_size, device)
+
+    def step():
         with autocast(device, use_amp):
             loss, _ = policy.forward(batch)
         loss.backward()
+
+    total = count_flops(step)
     policy.zero_grad()
-    return float(counter.total)
+    return total
 
 
 def matmul_gflops(a_shape: tuple, b_shape: tuple, dtype: torch.dtype, device: str, reps: int = 10) -> float:

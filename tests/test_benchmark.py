@@ -660,3 +660,34 @@ def test_counting_a_steps_flops_leaves_its_compiled_gradient_compiled():
     before = compiled_graph_calls()
     assert before > 0 and speed.count_training_flops(policy, 4, "cpu", False) > 0
     assert compiled_graph_calls() == before
+
+
+def test_the_flop_count_matches_a_hand_count_first_and_second_order():
+    """The fraction-of-peak figures rest on this count. An MLP x (B, I) -> W1 (I, H) -> relu -> W2 (H, O): forward
+    2BIH + 2BHO, backward twice that (weights' and inputs' gradients; x needs none, so 2BIH less). Then NEaR's shape
+    of step, a gradient of an energy E = |x W|^2 / 2 taken with create_graph and trained through: the inner grad
+    x W W^T is 2 matmuls (forward, inner backward), and the outer backward 4 more: to W along both of its uses
+    (W^T itself; x W through G W, then x^T), and to x, a leaf that asks for its gradient as NEaR's refined states
+    do: 6 x 2BIO."""
+    import torch
+
+    from benchmarks import speed
+
+    b, i, h, o = 8, 16, 32, 4
+    w1, w2 = torch.randn(i, h, requires_grad=True), torch.randn(h, o, requires_grad=True)
+    x = torch.randn(b, i)
+
+    def mlp():
+        (torch.relu(x @ w1) @ w2).sum().backward()
+
+    assert speed.count_flops(mlp) == 2 * b * i * h + 2 * b * h * o + (2 * b * h * o) * 2 + 2 * b * i * h
+
+    w = torch.randn(i, o, requires_grad=True)
+
+    def second_order():
+        xs = x.clone().requires_grad_(True)
+        energy = ((xs @ w) ** 2).sum() / 2
+        (grad,) = torch.autograd.grad(energy, xs, create_graph=True)
+        grad.sum().backward()
+
+    assert speed.count_flops(second_order) == 6 * 2 * b * i * o
