@@ -1,6 +1,6 @@
 """LeRobot's distributed training path, on the CPU: ``torchrun --nproc_per_node=2`` runs lerobot-train in two
-processes (gloo), each on its own batches; both must end with the same weights (NEaR's EMA included) and the
-saved checkpoint must load."""
+processes (gloo), each on its own batches and its own random draws; both must end with the same weights (NEaR's
+EMA included) and the saved checkpoint must load."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ POLICY_ARGS = {
     "near": ["--policy.type=near", "--policy.horizon=6", "--policy.state_stride=2", "--policy.n_action_steps=2",
              "--policy.dim_model=32", "--policy.n_layers=1", "--policy.n_heads=2", "--policy.dim_feedforward=64",
              "--policy.inverse_dynamics_hidden_dims=[32]"],
-    "gcbc": ["--policy.type=gcbc", "--policy.actor_hidden_dims=[32,32]"],
+    "gcbc": ["--policy.type=gcbc", "--policy.actor_hidden_dims=[32,32]", "--policy.batch_multiplier=2"],
 }  # fmt: skip
 
 
@@ -48,6 +48,9 @@ def test_two_processes_train_the_same_weights_and_save_a_loadable_checkpoint(met
         assert any(k.startswith("ema.") for k in ranks[0]) and int(ranks[0]["ema_updates"]) == 6
     for key in ranks[0]:
         torch.testing.assert_close(ranks[0][key], ranks[1][key], rtol=0, atol=0, msg=key)
+    # LeRobot seeds every rank alike; the draws of a step (NEaR's goal indices, GCBC's memory frames) are not
+    draws = [load_file(str(tmp_path / f"rank{r}_draws.safetensors"))["first_step"] for r in (0, 1)]
+    assert draws[0].shape == draws[1].shape and not torch.equal(draws[0], draws[1])
     last = train_dir / "checkpoints" / "last" / "pretrained_model"
     policy = get_policy_class(method).from_pretrained(last)
     saved = policy.state_dict()

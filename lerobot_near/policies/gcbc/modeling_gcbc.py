@@ -12,6 +12,7 @@ from lerobot.utils.constants import OBS_STATE
 from torch import Tensor
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
+from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
 from lerobot_near.policies.ogbench_common.networks import GaussianActor, gaussian_log_prob
 from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
@@ -32,6 +33,7 @@ class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPoli
     def get_optim_params(self):
         return self.parameters()
 
+    @with_rank_draws  # each DDP rank draws its own memory frames and relabelled goals
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
         self._check_reduction(reduction)
         goals = self._goals_on(batch[OBS_STATE].device)

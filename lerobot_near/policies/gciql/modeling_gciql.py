@@ -15,6 +15,7 @@ from torch import Tensor
 from torch.func import functional_call
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
+from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
 from lerobot_near.policies.ogbench_common.goal_relabeling import goal_reward_and_mask
 from lerobot_near.policies.ogbench_common.networks import GaussianActor, GCValue, gaussian_log_prob
@@ -54,6 +55,7 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
         params = {name: p.detach() for name, p in self.critic.named_parameters()}
         return functional_call(self.critic, params, inputs)
 
+    @with_rank_draws  # each DDP rank draws its own memory frames and relabelled goals
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
         cfg = self.config
         self._check_reduction(reduction)

@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.processor import feature_normalizer
+from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.core.state_memory import StateMemory
 from lerobot_near.policies.near.configuration_near import NEaRConfig
 from lerobot_near.policies.near.energy import TrajectoryEnergy, boundary_mask, refine
@@ -156,6 +157,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     # ------------------------------------------------------------------------------------------------
     # Training (Eq. 1-8)
     # ------------------------------------------------------------------------------------------------
+    @with_rank_draws  # each DDP rank draws its own goal indices, corruption and noise
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         cfg = self.config
         if self.memory is None:
