@@ -74,6 +74,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         if config.train_refine_warmup_steps:
             # Optimizer steps taken so far, for the T schedule; a buffer so a checkpoint (and resume) carries it.
             self.register_buffer("optimizer_updates", torch.zeros((), dtype=torch.long))
+        # The counters as Python ints, read from their buffers once after a load, so that no step or plan waits on
+        # the device to read them (a host sync each on a GPU).
+        self._counts: dict[str, int] | None = None
+        self.register_load_state_dict_post_hook(lambda module, _: setattr(module, "_counts", None))
         # Training data: a plain attribute, not a buffer, so checkpoints stay small and DDP never
         # broadcasts it. Only built when LeRobot hands over the dataset (lerobot-train).
         self.memory: StateMemory | None = None
@@ -130,27 +134,38 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     def update(self):
         """After every optimizer step (lerobot-train calls it): count the step for the T schedule, and move the
         EMA weights toward the live ones."""
+        counts = self.counts
         if self.config.train_refine_warmup_steps:
             self.optimizer_updates += 1
+            counts["optimizer_updates"] += 1
         if not self.config.use_ema:
             return
-        n = self.ema_updates.item()
+        n = counts["ema_updates"]
         decay = min(self.config.ema_decay, (1 + n) / (10 + n))
         for live, name in ((self.energy, "energy"), (self.inverse_dynamics, "inverse_dynamics")):
             torch._foreach_lerp_(list(self.ema[name].parameters()), list(live.parameters()), 1 - decay)
         self.ema_updates += 1
+        counts["ema_updates"] += 1
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """``ema_updates`` and ``optimizer_updates`` (where the config has them) as Python ints."""
+        if self._counts is None:
+            names = [n for n in ("ema_updates", "optimizer_updates") if hasattr(self, n)]
+            self._counts = {n: int(getattr(self, n)) for n in names}
+        return self._counts
 
     @property
     def train_refine_steps(self) -> int:
         """T for the next training step: 1 during ``train_refine_warmup_steps``, then ``num_train_refine_steps``."""
         cfg = self.config
-        if cfg.train_refine_warmup_steps and self.optimizer_updates.item() < cfg.train_refine_warmup_steps:
+        if cfg.train_refine_warmup_steps and self.counts["optimizer_updates"] < cfg.train_refine_warmup_steps:
             return 1
         return cfg.num_train_refine_steps
 
     def _acting_modules(self) -> tuple[TrajectoryEnergy, InverseDynamics]:
         """The EMA weights when there are any (unless ``act_with_ema`` is off), else the live ones."""
-        if self.config.use_ema and self.config.act_with_ema and self.ema_updates.item() > 0:
+        if self.config.use_ema and self.config.act_with_ema and self.counts["ema_updates"] > 0:
             return self.ema["energy"], self.ema["inverse_dynamics"]
         return self.energy, self.inverse_dynamics
 
@@ -210,16 +225,13 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         action_loss = F.mse_loss(predicted, action, reduction="none").mean(dim=1)
 
         loss = near_loss + cfg.action_loss_weight * action_loss  # Eq. 8
-        logs = {
-            "near_loss": near_loss.mean().item(),
-            "action_loss": action_loss.mean().item(),
-            # E at the first step's input minus E at the last step's input (> 0: refinement descends).
-            "energy_drop": (steps[0].energy - steps[-1].energy).mean().item(),
-            "energy": steps[0].energy.mean().item(),
-            "energy_grad_norm": steps[0].grad_norm.mean().item(),
-            "step_size": self.step_size.item(),
-            "refine_steps": n_refine,
-        }
+        # E at the first step's input minus E at the last step's input (> 0: refinement descends). One copy to the
+        # host for all of them: the step's only sync on a GPU.
+        names = ("near_loss", "action_loss", "energy_drop", "energy", "energy_grad_norm", "step_size")
+        values = (near_loss.mean(), action_loss.mean(), (steps[0].energy - steps[-1].energy).mean(),
+                  steps[0].energy.mean(), steps[0].grad_norm.mean(), self.step_size)  # fmt: skip
+        logs = dict(zip(names, torch.stack([v.detach().float() for v in values]).tolist(), strict=True))
+        logs["refine_steps"] = n_refine
         return (loss.mean() if reduction == "mean" else loss), logs
 
     # ------------------------------------------------------------------------------------------------
@@ -325,9 +337,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             self.plan_log.append(
                 {
                     "step": self._episode_step,
-                    "energies": self._plan.energies.cpu(),
-                    "goal_indices": self._plan.goal_indices.cpu(),
-                    "chosen_goal_index": self._plan.chosen_goal_index.cpu(),
+                    # on the policy's device: copying them to the host would wait for the plan on a GPU
+                    "energies": self._plan.energies,
+                    "goal_indices": self._plan.goal_indices,
+                    "chosen_goal_index": self._plan.chosen_goal_index,
                 }
             )
         action = self._act(state, self._plan, self._steps_since_plan)
