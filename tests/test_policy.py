@@ -500,3 +500,23 @@ def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkey
     with torch.inference_mode():
         policy.select_action(obs)
     assert calls[-1][-2] is None
+
+
+def test_a_checkpoint_saved_with_the_retired_variants_off_still_loads(trained, tmp_path):
+    """Checkpoints saved before the measured-worse variants were removed list their fields (off); they load, and one
+    that turned a variant on names the revision that runs it."""
+    import json
+
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
+
+    policy = trained[0]
+    policy.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS}))
+    loaded = PreTrainedConfig.from_pretrained(str(tmp_path))
+    assert loaded.horizon == policy.config.horizon and not hasattr(loaded, "coarse_stride")
+    (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS, "coarse_stride": 40}))
+    with pytest.raises(Exception, match="near-variants-measured"):
+        PreTrainedConfig.from_pretrained(str(tmp_path))

@@ -40,6 +40,16 @@ from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
 from lerobot_near.policies.near.energy import ENERGY_GRADS
 
 ENERGY_HEADS = ("ae", "scalar")
+# Fields of the variants removed after they measured worse (the git tag near-variants-measured has them), with the
+# value that meant "off". A checkpoint saved with them still loads (they are dropped); one trained with a variant
+# on says which revision runs it instead of failing on an unknown field.
+RETIRED_FIELDS = {
+    "future_offsets": None, "coarse_stride": None, "coarse_batch_fraction": 0.5, "waypoint_index": 2,
+    "waypoint_goal_prob": 0.25, "far_goal_prob": 0.0, "far_goal_max_offset": 400, "object_subgoals": False,
+    "subgoal_prob": 0.5, "subgoal_commit": False, "subgoal_dims": None, "subgoal_radii": None,
+    "subgoal_state_scale": None,
+}  # fmt: skip
+RETIRED_SWITCHES = ("future_offsets", "coarse_stride", "far_goal_prob", "object_subgoals")
 
 
 @PreTrainedConfig.register_subclass("near")
@@ -316,3 +326,31 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                     f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim}) "
                     f"(this policy's states have {self.state_dim} dims: does the config belong to another env?)."
                 )
+
+
+def decode_without_retired_fields(cls):
+    """A draccus decoder for ``cls`` (a saved config.json's dict): drops RETIRED_FIELDS, or names the revision that
+    runs a checkpoint trained with one of those variants on."""
+    from draccus.parsers.decoding import decode_dataclass
+
+    def decode(raw, path=()):
+        if isinstance(raw, dict):
+            used = [k for k in RETIRED_SWITCHES if raw.get(k) not in (None, 0, False, RETIRED_FIELDS[k])]
+            if used:
+                raise ConfigError(
+                    f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or "
+                    "resume it with the revision tagged near-variants-measured (git checkout near-variants-measured)."
+                )
+            raw = {k: v for k, v in raw.items() if k not in RETIRED_FIELDS}
+        return decode_dataclass(cls, raw, path)
+
+    return decode
+
+
+def _register_decoder(cls) -> None:
+    from draccus.parsers.decoding import decode
+
+    decode.register(cls, decode_without_retired_fields(cls))
+
+
+_register_decoder(NEaRConfig)
