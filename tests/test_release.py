@@ -65,6 +65,7 @@ def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint
     assert {f.name for f in dest.iterdir()} == RELEASE_FILES
     config = json.loads((dest / "config.json").read_text())
     assert config["use_ema"] is False and config["use_amp"] is False
+    assert config["device"] is None  # no fixed device: loaded on a GPU machine it goes to the GPU
     assert not any(k.startswith("ema") for k in NEaRPolicy.from_pretrained(dest).state_dict())
     assert (dest / "model.safetensors").stat().st_size < 0.6 * (checkpoint / "model.safetensors").stat().st_size
     # same actions as the checkpoint (which acts with its EMA weights), at the same observations and seed

@@ -82,7 +82,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
     check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
     result = json.loads(Path(cfg.result_path).read_text()) if cfg.result_path else None
     policy = inference_only(load_policy(NEaRPolicy, str(src)))
-    policy.config.device = "cpu"
+    policy.config.device = None  # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
     with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
         tmp.mkdir()
