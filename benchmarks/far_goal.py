@@ -62,16 +62,22 @@ def graph_from_dataset(root: str):
     return policy, meta.stats, time.perf_counter() - started
 
 
-def subgoal_reach(plan_log: list[dict], row: int, n_calls: int) -> tuple[int, int]:
-    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls."""
+def subgoal_reach(plan_log: list[dict], row: int, n_calls: int, cells=None) -> tuple[int, int]:
+    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls. A subgoal
+    is reached when a later call starts in its node, or, given the graph's ``cells``, in a node at most one cell
+    away on every goal dim (about a success radius: what OGBench's test would call there)."""
     handed = reached = 0
     calls = plan_log[:n_calls]
+
+    def at(node: int, sub: int) -> bool:
+        return node == sub or (cells is not None and int(abs(cells[node] - cells[sub]).max()) <= 1)
+
     for i, call in enumerate(calls):
         sub = int(call["subgoal_node"][row])
         if sub < 0 or (i > 0 and int(calls[i - 1]["subgoal_node"][row]) == sub):
             continue  # the goal itself, or the same subgoal as the call before
         handed += 1
-        reached += any(int(later["node"][row]) == sub for later in calls[i + 1 :])
+        reached += any(at(int(later["node"][row]), sub) for later in calls[i + 1 :])
     return handed, reached
 
 
@@ -118,7 +124,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = {"policy_path": args.policy_path, "task": args.task, "overrides": args.policy_overrides,
               "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
               "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges,
-                        "reach_steps": policy.config.graph_reach_steps}}  # fmt: skip
+                        "reach_steps": policy.config.graph_reach_steps,
+                        "min_dwell": policy.config.graph_min_dwell}}  # fmt: skip
     if args.val_root:
         result["distance"] = graph_spearman(policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root)
         print("distance", result["distance"], flush=True)
@@ -152,7 +159,7 @@ def main(argv: list[str] | None = None) -> dict:
                 for row in range(min(args.batch_size, args.n_episodes - first)):
                     steps = int(done[row].float().argmax()) + 1 if done[row].any() else int(done.shape[1])
                     n_calls = sum(1 for c in policy.plan_log if c["step"] < steps)
-                    h, r = subgoal_reach(policy.plan_log, row, n_calls)
+                    h, r = subgoal_reach(policy.plan_log, row, n_calls, policy.graph.cells)
                     stats["handed"] += h
                     stats["reached"] += r
                     stats["success"].append(bool(out["success"][row].any()))

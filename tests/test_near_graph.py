@@ -58,6 +58,8 @@ def test_graph_nodes_edges_and_mean_steps_follow_the_data(known_graph):
     assert edges == {(0, 1): 10, (1, 2): 15, (2, 3): 10, (3, 4): 10, (4, 5): 10, (0, 5): 100}
     # each node's frame is a real one, the nearest to the node's mean: 5's frames are 5 (x5) and 5.1
     assert g.node_goals[:, 0].tolist() == pytest.approx([0, 1, 2, 3, 4, 5])
+    # frames per visit: 0 (10, 100), 1 (10, 20), 2 (10, 1), 3 (10, 10), 4 (10), 5 (5, 1)
+    assert g.dwell.tolist() == pytest.approx([55, 15, 5.5, 10, 10, 3])
 
 
 def test_dijkstra_cost_to_go_and_subgoals_along_the_shortest_path(known_graph):
@@ -68,6 +70,9 @@ def test_dijkstra_cost_to_go_and_subgoals_along_the_shortest_path(known_graph):
     assert g.subgoal(0, 5, reach=5) == (1, 55)  # the first hop is longer than the reach: still the next node
     assert g.subgoal(0, 5, reach=60) == (GOAL, 55)  # the goal is within reach: plan toward it directly
     assert g.subgoal(5, 0, reach=25)[0] == GOAL  # no path back to 0 in the data: NEaR gets the goal as it is
+    # only configurations the data rests in: 2 (5.5 frames a visit) is passed by, 1 is the last resting one in reach
+    assert g.subgoal(0, 5, reach=25, min_dwell=8) == (1, 55)
+    assert g.subgoal(1, 5, reach=5, min_dwell=12) == (GOAL, 45)  # none rests long enough before the goal: the goal
     # snapping: a value in a known cell, and one in an unseen cell (nearest node, in cells)
     assert g.node_of(np.array([[2.2], [7.0]], dtype=np.float32)).tolist() == [2, 5]
 
@@ -147,7 +152,7 @@ def test_save_load_plans_from_the_checkpoint_alone(graph_policy, tmp_path):
     post.save_pretrained(tmp_path)
     loaded = get_policy_class("near_graph").from_pretrained(tmp_path).eval()  # no dataset at hand
     assert loaded.memory is None
-    for key in ("cells", "node_goals", "edges", "steps", "cell", "origin"):
+    for key in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin"):
         assert torch.equal(getattr(loaded, f"graph_{key}"), getattr(policy, f"graph_{key}"))
     pre2, post2 = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
     state = policy.memory.states[:2].clone()
@@ -214,7 +219,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
     from safetensors.torch import load_file
 
     near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
-    assert set(graph) - set(near) == {f"graph_{k}" for k in ("cells", "node_goals", "edges", "steps", "cell", "origin")}
+    assert set(graph) - set(near) == {f"graph_{k}" for k in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")}
     assert all(torch.equal(near[k], graph[k]) for k in near)  # NEaR's weights, unchanged
 
     # nothing is replaced unasked, and only a near_graph folder is replaced
@@ -279,3 +284,12 @@ def test_the_go_no_go_counts_a_subgoal_as_reached_when_a_later_call_starts_in_it
     log = [call(1, 4), call(2, 4), call(4, 7), call(5, 7), call(6, GOAL), call(8, GOAL)]
     assert subgoal_reach(log, row=0, n_calls=len(log)) == (2, 1)
     assert subgoal_reach(log, row=0, n_calls=2) == (1, 0)  # the episode ended before node 4
+
+
+def test_the_go_no_go_also_counts_a_subgoal_reached_within_a_cell():
+    from benchmarks.far_goal import subgoal_reach
+
+    cells = np.array([[0, 0], [5, 5], [6, 4], [9, 9]])
+    log = [{"node": torch.tensor([0]), "subgoal_node": torch.tensor([1])}, {"node": torch.tensor([2]), "subgoal_node": torch.tensor([3])}]
+    assert subgoal_reach(log, 0, 2) == (2, 0)
+    assert subgoal_reach(log, 0, 2, cells) == (2, 1)  # node 2 is one cell from subgoal 1 on every dim

@@ -29,6 +29,9 @@ class NEaRGraphConfig(NEaRConfig):
     # window spans (horizon - prefix_length) * state_stride of them. Once the goal is this close, NEaR plans
     # toward the goal itself.
     graph_reach_steps: float = 120.0
+    # Subgoals are configurations the data rests in: nodes it stays in at least this many frames per visit (a cube
+    # carried through the air passes its cells in a frame or two). 0: any node on the path.
+    graph_min_dwell: float = 0.0
     # The grid cell of each goal dim in observation units; resolved from goal_groups on the dataset's dim names
     # (success radius x graph_cell_radii), or given directly with goal_dims.
     graph_cell_sizes: list[float] | None = None
@@ -38,6 +41,8 @@ class NEaRGraphConfig(NEaRConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        if self.graph_min_dwell < 0:
+            raise ConfigError(f"graph_min_dwell must be >= 0 (0: any node), got {self.graph_min_dwell}.")
         if self.graph_cell_radii <= 0 or self.graph_reach_steps <= 0:
             raise ConfigError(
                 f"graph_cell_radii and graph_reach_steps must be > 0, got {self.graph_cell_radii} and "

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+TENSORS = ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")
 GOAL = -1  # subgoal() result: the episode's goal itself is within reach (or nothing better is known)
 
 
@@ -29,11 +30,13 @@ def quantise(goal_values: np.ndarray, cell: np.ndarray, origin: np.ndarray) -> n
 @dataclass
 class GoalGraph:
     """``cells`` (N, G) the grid cell of each node; ``node_goals`` (N, G) the goal-dim values of one real frame
-    in it (the frame nearest the node's mean); ``edges`` (E, 2) (from, to); ``steps`` (E,) env steps along it;
-    ``cell`` and ``origin`` (G,) the grid, in the same units as the values."""
+    in it (the frame nearest the node's mean); ``dwell`` (N,) the mean frames the data stays in it per visit;
+    ``edges`` (E, 2) (from, to); ``steps`` (E,) env steps along it; ``cell`` and ``origin`` (G,) the grid, in the
+    same units as the values."""
 
     cells: np.ndarray
     node_goals: np.ndarray
+    dwell: np.ndarray
     edges: np.ndarray
     steps: np.ndarray
     cell: np.ndarray
@@ -83,16 +86,17 @@ class GoalGraph:
         pair, edge_of = np.unique(np.stack([src, dst], 1), axis=0, return_inverse=True)
         edge_of = edge_of.reshape(-1)
         steps = np.bincount(edge_of, dt.astype(np.float64)) / np.bincount(edge_of)
-        return cls(cells.astype(np.int32), node_goals, pair.astype(np.int32), steps.astype(np.float32), cell, origin)
+        dwell = counts / np.bincount(node[at], minlength=n)
+        return cls(cells.astype(np.int32), node_goals, dwell.astype(np.float32), pair.astype(np.int32),
+                   steps.astype(np.float32), cell, origin)  # fmt: skip
 
     def tensors(self) -> dict[str, np.ndarray]:
         """What the checkpoint keeps (see ``from_tensors``)."""
-        return {"cells": self.cells, "node_goals": self.node_goals, "edges": self.edges, "steps": self.steps,
-                "cell": self.cell, "origin": self.origin}  # fmt: skip
+        return {k: getattr(self, k) for k in TENSORS}
 
     @classmethod
     def from_tensors(cls, arrays: dict) -> GoalGraph:
-        return cls(**{k: np.asarray(arrays[k]) for k in ("cells", "node_goals", "edges", "steps", "cell", "origin")})
+        return cls(**{k: np.asarray(arrays[k]) for k in TENSORS})
 
     def node_of(self, goal_values: np.ndarray) -> np.ndarray:
         """(B, G) goal-dim values -> (B,) their node: the node of their cell, else the nearest node (in cells)."""
@@ -113,19 +117,18 @@ class GoalGraph:
             self._to_goal[goal_node] = (cost, nxt)
         return self._to_goal[goal_node]
 
-    def subgoal(self, node: int, goal_node: int, reach: float) -> tuple[int, float]:
-        """The last node on the shortest path from ``node`` to ``goal_node`` at most ``reach`` steps on (GOAL when
-        that is the goal itself, or when the data holds no path), and the cost-to-go from ``node``."""
+    def subgoal(self, node: int, goal_node: int, reach: float, min_dwell: float = 0.0) -> tuple[int, float]:
+        """The last node on the shortest path from ``node`` to ``goal_node`` at most ``reach`` steps on whose data
+        stays there ``min_dwell`` frames per visit or more (a configuration at rest, not one passed through on the
+        way), else the first such node beyond the reach; GOAL when that is the goal itself, or when the data holds
+        no path. Also the cost-to-go from ``node``."""
         cost, nxt = self.to_goal(goal_node)
         if not np.isfinite(cost[node]) or node == goal_node:
             return GOAL, float(cost[node])
-        at = node
-        while nxt[at] >= 0 and cost[node] - cost[nxt[at]] <= reach:
-            at = int(nxt[at])
-        if at == goal_node:
-            return GOAL, float(cost[node])
-        if at == node:  # the first hop alone is longer than the reach: head for it all the same
-            at = int(nxt[node])
-            if at == goal_node:
-                return GOAL, float(cost[node])
-        return at, float(cost[node])
+        path = [node]
+        while nxt[path[-1]] >= 0:
+            path.append(int(nxt[path[-1]]))
+        resting = [n for n in path[1:] if n == goal_node or self.dwell[n] >= min_dwell]
+        within = [n for n in resting if cost[node] - cost[n] <= reach]
+        at = within[-1] if within else resting[0]
+        return (GOAL if at == goal_node else at), float(cost[node])

@@ -22,8 +22,7 @@ from lerobot_near.policies.near.modeling_near import NEaRPolicy
 from lerobot_near.policies.near.planning import Plan
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
 from lerobot_near.policies.near_graph.graph import GOAL, GoalGraph
-
-GRAPH_BUFFERS = ("cells", "node_goals", "edges", "steps", "cell", "origin")
+from lerobot_near.policies.near_graph.graph import TENSORS as GRAPH_BUFFERS
 
 
 class NEaRGraphPolicy(NEaRPolicy):
@@ -44,7 +43,7 @@ class NEaRGraphPolicy(NEaRPolicy):
             built = self._build_graph(dataset_stats)
             config.graph_num_nodes, config.graph_num_edges = built.num_nodes, len(built.edges)
         n, e, g = config.graph_num_nodes, config.graph_num_edges, len(config.goal_dims)
-        shapes = {"cells": ((n, g), torch.int32), "node_goals": ((n, g), torch.float32),
+        shapes = {"cells": ((n, g), torch.int32), "node_goals": ((n, g), torch.float32), "dwell": ((n,), torch.float32),
                   "edges": ((e, 2), torch.int32), "steps": ((e,), torch.float32),
                   "cell": ((g,), torch.float32), "origin": ((g,), torch.float32)}  # fmt: skip
         for key, (shape, dtype) in shapes.items():
@@ -81,7 +80,8 @@ class NEaRGraphPolicy(NEaRPolicy):
         graph, dims = self.graph, self.goal_dim_index
         node = graph.node_of(state[:, dims].float().cpu().numpy())
         goal_node = graph.node_of(goal[:, dims].float().cpu().numpy())
-        picked = [graph.subgoal(int(a), int(b), self.config.graph_reach_steps) for a, b in zip(node, goal_node, strict=True)]
+        reach, dwell = self.config.graph_reach_steps, self.config.graph_min_dwell
+        picked = [graph.subgoal(int(a), int(b), reach, dwell) for a, b in zip(node, goal_node, strict=True)]
         sub = np.array([s for s, _ in picked])
         target = goal.clone()
         far = sub != GOAL
