@@ -253,7 +253,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
 
 
 @pytest.mark.slow
-def test_lerobot_eval_runs_the_graph_checkpoint_by_path(near_checkpoint, tiny_dataset, tmp_path):
+def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds_one(near_checkpoint, tiny_dataset, tmp_path):
     ds, _ = tiny_dataset
     out = tmp_path / "graph"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
@@ -269,6 +269,17 @@ def test_lerobot_eval_runs_the_graph_checkpoint_by_path(near_checkpoint, tiny_da
     assert run.returncode == 0, run.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
+    # lerobot-train builds the graph itself from the training dataset, and the checkpoint it saves holds it
+    train = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=near_graph", "--policy.goal_groups=[objects]",
+                            "--policy.device=cpu", "--policy.horizon=6", "--policy.state_stride=2", "--policy.dim_model=32",
+                            "--policy.n_layers=1", "--policy.n_heads=2", "--policy.dim_feedforward=64",
+                            "--policy.n_action_steps=2", "--policy.push_to_hub=false", "--dataset.repo_id=local/near_tiny",
+                            f"--dataset.root={ds.root}", "--steps=2", "--batch_size=8", "--num_workers=0", "--save_freq=2",
+                            "--wandb.enable=false", f"--output_dir={tmp_path / 'train'}"],
+                           capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    assert train.returncode == 0, train.stderr[-3000:]
+    saved = json.loads((tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert saved["type"] == "near_graph" and saved["graph_num_nodes"] > 1
     missing = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
                              capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
     assert missing.returncode != 0 and "--dataset_root" in missing.stderr and "--output_dir" in missing.stderr

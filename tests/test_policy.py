@@ -502,21 +502,31 @@ def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkey
     assert calls[-1][-2] is None
 
 
-def test_a_checkpoint_saved_with_the_retired_variants_off_still_loads(trained, tmp_path):
-    """Checkpoints saved before the measured-worse variants were removed list their fields (off); they load, and one
-    that turned a variant on names the revision that runs it."""
+def test_lerobot_near_upgrade_makes_a_checkpoint_with_the_retired_fields_load(trained, tmp_path):
+    """Checkpoints saved before the measured-worse variants were removed list their fields (off): LeRobot refuses
+    them; the upgrade drops them from config.json and train_config.json, and refuses a checkpoint that turned one
+    on, naming the revision that runs it, without writing anything."""
     import json
 
     from lerobot.configs import PreTrainedConfig
 
     from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
+    from lerobot_near.policies.near.upgrade import upgrade_checkpoint
 
     policy = trained[0]
     policy.save_pretrained(tmp_path)
     config = json.loads((tmp_path / "config.json").read_text())
     (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS}))
-    loaded = PreTrainedConfig.from_pretrained(str(tmp_path))
-    assert loaded.horizon == policy.config.horizon and not hasattr(loaded, "coarse_stride")
-    (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS, "coarse_stride": 40}))
-    with pytest.raises(Exception, match="near-variants-measured"):
+    (tmp_path / "train_config.json").write_text(json.dumps({"policy": {**config, **RETIRED_FIELDS}, "steps": 3}))
+    with pytest.raises(Exception, match="not valid for NEaRConfig"):
         PreTrainedConfig.from_pretrained(str(tmp_path))
+    assert sorted(upgrade_checkpoint(tmp_path)) == sorted(RETIRED_FIELDS)
+    loaded = PreTrainedConfig.from_pretrained(str(tmp_path))
+    assert loaded.horizon == policy.config.horizon
+    assert not set(RETIRED_FIELDS) & set(json.loads((tmp_path / "train_config.json").read_text())["policy"])
+    assert upgrade_checkpoint(tmp_path) == []  # idempotent
+    on = {**config, **RETIRED_FIELDS, "coarse_stride": 40}
+    (tmp_path / "config.json").write_text(json.dumps(on))
+    with pytest.raises(ConfigError, match="near-variants-measured"):
+        upgrade_checkpoint(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text()) == on  # left as it was

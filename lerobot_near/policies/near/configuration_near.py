@@ -41,8 +41,8 @@ from lerobot_near.policies.near.energy import ENERGY_GRADS
 
 ENERGY_HEADS = ("ae", "scalar")
 # Fields of the variants removed after they measured worse (the git tag near-variants-measured has them), with the
-# value that meant "off". A checkpoint saved with them still loads (they are dropped); one trained with a variant
-# on says which revision runs it instead of failing on an unknown field.
+# value that meant "off": lerobot-near-upgrade drops them from a checkpoint saved with them (LeRobot refuses unknown
+# fields), and names the revision that runs one trained with a variant on.
 RETIRED_FIELDS = {
     "future_offsets": None, "coarse_stride": None, "coarse_batch_fraction": 0.5, "waypoint_index": 2,
     "waypoint_goal_prob": 0.25, "far_goal_prob": 0.0, "far_goal_max_offset": 400, "object_subgoals": False,
@@ -328,29 +328,15 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                 )
 
 
-def decode_without_retired_fields(cls):
-    """A draccus decoder for ``cls`` (a saved config.json's dict): drops RETIRED_FIELDS, or names the revision that
-    runs a checkpoint trained with one of those variants on."""
-    from draccus.parsers.decoding import decode_dataclass
 
-    def decode(raw, path=()):
-        if isinstance(raw, dict):
-            used = [k for k in RETIRED_SWITCHES if raw.get(k) not in (None, 0, False, RETIRED_FIELDS[k])]
-            if used:
-                raise ConfigError(
-                    f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or "
-                    "resume it with the revision tagged near-variants-measured (git checkout near-variants-measured)."
-                )
-            raw = {k: v for k, v in raw.items() if k not in RETIRED_FIELDS}
-        return decode_dataclass(cls, raw, path)
-
-    return decode
-
-
-def _register_decoder(cls) -> None:
-    from draccus.parsers.decoding import decode
-
-    decode.register(cls, decode_without_retired_fields(cls))
-
-
-_register_decoder(NEaRConfig)
+def drop_retired_fields(config: dict) -> tuple[dict, list[str]]:
+    """A saved NEaR config (config.json's dict) without RETIRED_FIELDS, and the names dropped; a ConfigError that
+    names the revision to use when one of those variants is on."""
+    used = [k for k in RETIRED_SWITCHES if config.get(k) not in (None, 0, False, RETIRED_FIELDS[k])]
+    if used:
+        raise ConfigError(
+            f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or resume it "
+            "with the revision tagged near-variants-measured (git checkout near-variants-measured)."
+        )
+    dropped = [k for k in config if k in RETIRED_FIELDS]
+    return {k: v for k, v in config.items() if k not in RETIRED_FIELDS}, dropped

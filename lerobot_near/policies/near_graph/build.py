@@ -93,6 +93,13 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
             f"{src} is no checkpoint folder (config.json and model.safetensors): pass the trained NEaR run's "
             "…/checkpoints/last/pretrained_model folder (download a hub checkpoint first)."
         )
+    from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
+
+    if retired := sorted(set(json.loads((src / "config.json").read_text())) & set(RETIRED_FIELDS)):
+        raise CheckpointError(
+            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run lerobot-near-upgrade "
+            f"--policy_path={src} first."
+        )
     near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
     if type(near_cfg) is not NEaRConfig:
         raise CheckpointError(f"{cfg.policy_path} is a {near_cfg.type!r} checkpoint; lerobot-near-graph takes a 'near' one.")

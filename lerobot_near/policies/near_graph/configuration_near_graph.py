@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.policies.near.configuration_near import NEaRConfig, _register_decoder
+from lerobot_near.policies.near.configuration_near import NEaRConfig
 
 
 @PreTrainedConfig.register_subclass("near_graph")
@@ -85,5 +85,3 @@ class NEaRGraphConfig(NEaRConfig):
         if any(c <= 0 for c in self.graph_cell_sizes):
             raise ConfigError(f"graph_cell_sizes must be > 0, got {self.graph_cell_sizes}.")
 
-
-_register_decoder(NEaRGraphConfig)
