@@ -36,9 +36,11 @@ class BuildGraphConfig:
     dataset_repo_id: str | None = None
     # The near_graph checkpoint folder to write.
     output_dir: str | None = None
-    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps.
+    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps, the frames a
+    # subgoal's configuration is rested in per visit.
     graph_cell_radii: float = 1.0
     graph_reach_steps: float = 120.0
+    graph_min_dwell: float = 0.0
     # Replace an existing output folder (only a near_graph checkpoint this tool wrote).
     overwrite: bool = False
 
@@ -110,7 +112,8 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     stats = checkpoint_state_stats(cfg.policy_path, near_cfg)
     check_same_data(stats, meta.stats, cfg.dataset_root, cfg.policy_path)
     values = {f.name: getattr(near_cfg, f.name) for f in fields(NEaRConfig) if f.init}
-    graph_cfg = NEaRGraphConfig(**values, graph_cell_radii=cfg.graph_cell_radii, graph_reach_steps=cfg.graph_reach_steps)
+    graph_cfg = NEaRGraphConfig(**values, graph_cell_radii=cfg.graph_cell_radii, graph_reach_steps=cfg.graph_reach_steps,
+                                graph_min_dwell=cfg.graph_min_dwell)  # fmt: skip
     graph_cfg.set_dataset_feature_metadata(meta.features)
     started = time.perf_counter()
     policy = NEaRGraphPolicy(graph_cfg, dataset_meta=meta, dataset_stats=stats)
