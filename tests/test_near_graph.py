@@ -95,7 +95,7 @@ def graph_policy(tiny_dataset):
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
     ds, _ = tiny_dataset
-    cfg = _graph_config(graph_reach_steps=6.0)
+    cfg = _graph_config(graph_reach_steps=6.0, graph_min_dwell=0.0)  # the synthetic cubes never rest
     policy = make_policy(cfg, ds_meta=ds.meta)
     pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
     return policy.eval(), pre, post

@@ -39,8 +39,8 @@ class BuildGraphConfig:
     # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps, the frames a
     # subgoal's configuration is rested in per visit.
     graph_cell_radii: float = 1.0
-    graph_reach_steps: float = 120.0
-    graph_min_dwell: float = 0.0
+    graph_reach_steps: float = 60.0
+    graph_min_dwell: float = 8.0
     # Replace an existing output folder (only a near_graph checkpoint this tool wrote).
     overwrite: bool = False
 

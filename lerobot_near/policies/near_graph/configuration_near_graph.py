@@ -25,13 +25,13 @@ class NEaRGraphConfig(NEaRConfig):
     # Grid cell per goal dim, in units of its object's success radius (OGBench's: 0.04 m for a cube, the drawer
     # and the window; a button state is one-hot): nodes this close count as one configuration.
     graph_cell_radii: float = 1.0
-    # How far along the shortest path the subgoal lies, in env steps (the data's steps between arrivals); NEaR's
-    # window spans (horizon - prefix_length) * state_stride of them. Once the goal is this close, NEaR plans
-    # toward the goal itself.
-    graph_reach_steps: float = 120.0
+    # How far along the shortest path the subgoal lies, in env steps (the data's steps between arrivals). About one
+    # of the data's subtasks ahead works (benchmarks/reports/cpu-1h/far_goal.md: scene 60, puzzle's presses 40);
+    # two at a time, or NEaR's whole 120-step window, did not. Once the goal is this close, NEaR plans toward it.
+    graph_reach_steps: float = 60.0
     # Subgoals are configurations the data rests in: nodes it stays in at least this many frames per visit (a cube
     # carried through the air passes its cells in a frame or two). 0: any node on the path.
-    graph_min_dwell: float = 0.0
+    graph_min_dwell: float = 8.0
     # The grid cell of each goal dim in observation units; resolved from goal_groups on the dataset's dim names
     # (success radius x graph_cell_radii), or given directly with goal_dims.
     graph_cell_sizes: list[float] | None = None
