@@ -116,7 +116,9 @@ def checkpoints(train_dir: Path) -> dict[int, Path]:
 def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = (),
              task: str = "cube-single-v0", batch_size: int = 1) -> dict:
     """lerobot-eval on the five tasks of OGBench env ``task`` (cached in ``out``); ``extra_args`` e.g. policy
-    overrides; ``batch_size`` envs stepped together (one batched planning call for all of them)."""
+    overrides; ``batch_size`` envs stepped together in this process (one batched planning call for all of them).
+    LeRobot's default, one process per env, costs ~0.8 GB each and no speed on a core per run: two evaluations of
+    10 envs side by side ran this project's 24 GiB machine out of memory."""
     info_path = out / "eval_info.json"
     if not info_path.exists():
         if out.exists():
@@ -124,7 +126,8 @@ def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra
         cmd = [
             str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}", "--env.type=ogbench",
             f"--env.task={task}", "--env.render_goal=false", "--env.video=false",
-            f"--eval.n_episodes={episodes}", f"--eval.batch_size={batch_size}", f"--output_dir={out}", *extra_args,
+            f"--eval.n_episodes={episodes}", f"--eval.batch_size={batch_size}", "--eval.use_async_envs=false",
+            f"--output_dir={out}", *extra_args,
         ]  # fmt: skip
         run(cmd, out.parent / f"{out.name}.log", env)
     info = json.loads(info_path.read_text())

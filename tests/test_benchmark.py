@@ -216,6 +216,7 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
         run.result()
     assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval") and "--eval.batch_size=5" in commands[0]
+    assert "--eval.use_async_envs=false" in commands[0]  # one process: a subprocess per env costs ~0.8 GB each
 
 
 @pytest.mark.parametrize("method, saved, expected", [("near", 32, (32, 32)), ("gciql", 256, (256, 1024))])
