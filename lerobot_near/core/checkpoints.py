@@ -4,6 +4,7 @@ its random initialisation and still exits 0)."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 from safetensors import SafetensorError
@@ -64,3 +65,15 @@ def load_policy(policy_cls, path_or_repo_id: str, **kwargs):
             f"cannot load a {policy_cls.name} checkpoint from {path_or_repo_id!r}: {hint}. Pass the "
             "checkpoint's pretrained_model folder (…/checkpoints/last/pretrained_model) or a hub repo id."
         ) from e
+
+
+TRAIN_CONFIG = "train_config.json"
+
+
+def save_beside_processors(policy, src: Path, dest: Path) -> None:
+    """``policy.save_pretrained(dest)`` plus what ``src`` (the checkpoint it came from) holds beside the weights:
+    the processors (pipeline json and normalizer stats) and the train config, so ``dest`` loads as a whole."""
+    policy.save_pretrained(dest)
+    for f in Path(src).iterdir():
+        if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
+            shutil.copy(f, dest / f.name)

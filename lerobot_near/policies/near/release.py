@@ -15,19 +15,17 @@ that reproduces it, read from the benchmark's result file.
 from __future__ import annotations
 
 import json
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from lerobot_near.core.atomic import atomic_outputs, check_free, write_text_atomic
-from lerobot_near.core.checkpoints import load_policy
+from lerobot_near.core.checkpoints import TRAIN_CONFIG, load_policy, save_beside_processors
 from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import ConfigError
 
 MODEL_CARD = "README.md"
-TRAIN_CONFIG = "train_config.json"
 
 
 @dataclass
@@ -86,10 +84,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
     with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
         tmp.mkdir()
-        policy.save_pretrained(tmp)
-        for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
-            if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
-                shutil.copy(f, tmp / f.name)
+        save_beside_processors(policy, src, tmp)
         (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src)))
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))

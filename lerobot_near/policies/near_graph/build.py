@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -21,10 +20,9 @@ import torch
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_near.core.atomic import atomic_outputs
+from lerobot_near.core.checkpoints import save_beside_processors
 from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
-
-TRAIN_CONFIG = "train_config.json"
 
 
 @dataclass
@@ -125,10 +123,7 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     policy.memory = None
     with atomic_outputs([dest], cfg.overwrite, is_graph_checkpoint, "a near_graph checkpoint") as (tmp,):
         tmp.mkdir()
-        policy.save_pretrained(tmp)
-        for f in src.iterdir():  # the processors (pipeline json + normalizer stats) and the train config
-            if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
-                shutil.copy(f, tmp / f.name)
+        save_beside_processors(policy, src, tmp)
     summary = {"output_dir": str(dest), "nodes": graph_cfg.graph_num_nodes, "edges": graph_cfg.graph_num_edges,
                "frames": int(meta.total_frames),
                "build_s": round(build_s, 2), "model_bytes": (dest / "model.safetensors").stat().st_size}  # fmt: skip
