@@ -17,6 +17,7 @@ from contextlib import contextmanager
 
 import torch
 import torch.distributed as dist
+from lerobot.utils.constants import OBS_STATE
 
 
 def distributed_rank() -> int | None:
@@ -44,7 +45,7 @@ def with_rank_draws(forward):
 
     @functools.wraps(forward)
     def wrapper(self, batch, *args, **kwargs):
-        with rank_draws(batch["observation.state"].device):
+        with rank_draws(batch[OBS_STATE].device):
             return forward(self, batch, *args, **kwargs)
 
     return wrapper
