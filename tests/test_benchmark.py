@@ -582,7 +582,7 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 
 @pytest.mark.slow
 def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_path, tiny_dataset):
-    """Calibrated to twice the steps its budget holds, the stage measures the run's rate at its first checkpoint,
+    """Calibrated to far more steps than its budget holds, the stage measures the run's rate at its first checkpoint,
     resumes from it with the count that fills the budget (and again at a later checkpoint if the rate drifts), and
     the learning rate still ends at the last step."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
@@ -595,13 +595,14 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
     budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=6, train_seconds=60.0)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), tmp_path / "run", args, env)
-    # the rate of this machine now, from a probe as the calibration would take it
+    # the rate of this machine now, from a probe as the calibration would take it; the smoke budget's short probe
+    # reads up to ~1.6x slower than the steady rate (its start-up weighs more), so ask for 3x what it says fits
     probe = run.calibrate()
-    too_many = 2 * int(budget.train_seconds / probe["s_per_step"])  # (the smoke budget caps probe["steps"] at 20)
+    too_many = 3 * int(budget.train_seconds / probe["s_per_step"])  # (the smoke budget caps probe["steps"] at 20)
     record = run.train(too_many)
     attempts = record["attempts"]
     check = attempts[0]["step_rate_checks"][-1]
-    assert check["projected_s"] > 1.5 * budget.train_seconds  # left alone, the run would have taken ~2x its budget
+    assert check["projected_s"] > 1.25 * budget.train_seconds  # left alone, the run would have overrun its budget
     assert attempts[1]["steps"] == check["corrected_steps"] < too_many
     assert attempts[1]["resumed_from"] == check["at_step"] and record["resumed"] == len(attempts) - 1 >= 1
     # every later correction resumed from the checkpoint it was made at, and the last count is the run's
