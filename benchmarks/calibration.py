@@ -37,7 +37,7 @@ def start_up(first: dict, started: float, from_step: int, rate: float) -> float:
 
 
 class CalibratedRun:
-    """The calibration stage and the step-rate watch of a ``stages.Run`` (its budget, args, run_dir, env and
+    """The calibration stage and the step-rate watch of a ``stages.Run`` (its budget, options, run_dir, env and
     ``train_command``)."""
 
     def calibrate(self) -> dict | None:
@@ -113,8 +113,8 @@ class CalibratedRun:
         """This core's 1024² matmul rate now, in the run's dtype and threads (``benchmarks/speed.py``), beside
         whatever the other cores run: hosts of one CPU model name and flags can differ severalfold in it
         (``benchmarks/reports/cpu-15m/``), so the report shows it with each row's step counts."""
-        cmd = [str(BIN / "python"), "-m", "benchmarks.speed", "--matmul_peak_only", f"--device={self.args.device}",
-               f"--threads={self.args.threads}"] + (["--use_amp"] if self.args.use_amp else [])
+        cmd = [str(BIN / "python"), "-m", "benchmarks.speed", "--matmul_peak_only", f"--device={self.options.device}",
+               f"--threads={self.options.threads}"] + (["--use_amp"] if self.options.use_amp else [])
         log = self.run_dir / "core_matmul.log"
         run(cmd, log, self.env)
         return json.loads(log.read_text().strip().splitlines()[-1])["matmul_peak_gflops"]

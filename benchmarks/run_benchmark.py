@@ -30,9 +30,9 @@ from pathlib import Path
 from benchmarks.budgets import BUDGETS, Budget  # noqa: F401  (Budget: the tests' and callers' name for it)
 from benchmarks.common import ROOT, subprocess_env
 from benchmarks.datasets import CUBE_SINGLE, DATASETS
+from benchmarks.options import RunOptions
 from benchmarks.report import METHODS, publish_result, run_name, write_report
 from benchmarks.stages import STAGES, Run, prepare_dataset
-from lerobot_near.hardware import native_bf16
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -66,7 +66,6 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--use_amp", default="auto", choices=("auto", "true", "false"),
                    help="bf16 autocast; auto: on where the CPU has native bf16 (avx512_bf16/amx_bf16), or on CUDA")
     args = p.parse_args(argv)
-    args.train_args = args.train_args or []
     budget = BUDGETS[args.budget]
     if args.train_seconds:
         budget = replace(budget, train_seconds=args.train_seconds)
@@ -98,19 +97,15 @@ def main(argv: list[str] | None = None) -> None:
     out = Path(args.out or ROOT / "benchmarks" / "results" / args.budget)
     data_dir = Path(args.data_dir or ROOT / "benchmarks" / "results" / "data")
     report_dir = Path(args.report_dir or ROOT / "benchmarks" / "reports" / args.budget)
-    args.threads = args.threads or budget.threads
-    if args.use_amp == "auto":
-        args.use_amp = args.device.startswith("cuda") or (args.device == "cpu" and native_bf16())
-    else:
-        args.use_amp = args.use_amp == "true"
-    env = subprocess_env(args.threads)
+    options = RunOptions.from_args(args, budget)
+    env = subprocess_env(options.threads)
     if "runs" in args.stages.split(","):
         seeds = [int(s) for s in args.seeds.split(",")] if args.seeds else budget.seeds
         for dataset in args.datasets.split(","):
             data = prepare_dataset(dataset, budget, data_dir, env)
             for method in args.methods.split(","):
                 for seed in seeds:
-                    r = Run(method, dataset, seed, budget, data, out / "runs" / run_name(method, dataset, seed, args.tag), args, env)
+                    r = Run(method, dataset, seed, budget, data, out / "runs" / run_name(method, dataset, seed, options.tag), options, env)
                     for stage in rerun:
                         for path in r.outputs(stage):
                             if path.is_dir():

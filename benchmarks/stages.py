@@ -21,9 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.budgets import Budget
 from benchmarks.calibration import CalibratedRun
 from benchmarks.common import BIN, ROOT, checkpoints, evaluate, git_revision, parse_train_log, run
 from benchmarks.datasets import config_name, env_id, split_dataset
+from benchmarks.options import RunOptions
 from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
@@ -78,10 +80,10 @@ class Run(CalibratedRun):
     method: str
     dataset: str
     seed: int
-    budget: object  # run_benchmark.Budget
+    budget: Budget
     data: tuple[str, Path]
     run_dir: Path
-    args: object  # the parsed command line
+    options: RunOptions
     env: dict
 
     @property
@@ -101,10 +103,10 @@ class Run(CalibratedRun):
         cfg = ROOT / "configs" / f"{config_name(self.method, self.dataset)}.json"
         cmd = [
             str(BIN / "lerobot-train"), f"--config_path={cfg}", f"--dataset.repo_id={repo_id}",
-            f"--dataset.root={root}", f"--policy.device={self.args.device}", f"--steps={steps}",
+            f"--dataset.root={root}", f"--policy.device={self.options.device}", f"--steps={steps}",
             f"--batch_size={self.budget.batch_size[self.method]}", f"--save_freq={save_freq}",
             f"--log_freq={log_freq}", f"--seed={1000 + self.seed}", f"--output_dir={train_dir}",
-            f"--policy.use_amp={str(self.args.use_amp).lower()}",
+            f"--policy.use_amp={str(self.options.use_amp).lower()}",
         ]  # fmt: skip
         if self.method not in BASELINE_SKIPS_EXTRA:
             cmd += self.budget.extra_train_args
@@ -112,7 +114,7 @@ class Run(CalibratedRun):
             cmd.append(f"--policy.train_refine_warmup_steps={warmup}")
         if self.method in self.budget.batch_multiplier:
             cmd.append(f"--policy.batch_multiplier={self.budget.batch_multiplier[self.method]}")
-        return cmd + list(self.args.train_args)
+        return cmd + list(self.options.train_args)
 
     def refine_warmup_steps(self, steps: int) -> int:
         """NEaR's T = 1 steps for the budget's ``refine_warmup_fraction`` of a run of ``steps`` (0: none). A fraction, not a
@@ -191,8 +193,8 @@ class Run(CalibratedRun):
             episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
             if not episodes:  # a budget without a curve evaluates its final checkpoint only
                 continue
-            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.args.device, self.env,
-                           task=env_id(self.dataset), batch_size=self.args.eval_batch_size)
+            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.options.device, self.env,
+                           task=env_id(self.dataset), batch_size=self.options.eval_batch_size)
             curve.append({"step": step, "episodes_per_task": episodes, **res})
         return curve
 
@@ -205,7 +207,7 @@ class Run(CalibratedRun):
                 str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}",
                 f"--n_episodes={self.budget.diagnose_episodes}", f"--output_dir={out}", f"--label={self.dataset}",
                 f"--task={env_id(self.dataset)}",
-                f"--device={self.args.device}",
+                f"--device={self.options.device}",
             ]  # fmt: skip
             run(cmd, self.run_dir / "diagnose.log", self.env)
         return str(out / "episodes.json")
@@ -220,7 +222,7 @@ class Run(CalibratedRun):
         if not (out / "held_out.json").exists():
             cmd = [
                 str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}", "--n_episodes=0",
-                f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={self.args.device}",
+                f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={self.options.device}",
             ]  # fmt: skip
             run(cmd, self.run_dir / "held_out.log", self.env)
         return json.loads((out / "held_out.json").read_text())
@@ -245,7 +247,7 @@ class Run(CalibratedRun):
             speed = {"s_per_step": float(np.median(step_s)),
                      "samples_per_s": samples_per_step / float(np.median(step_s)),
                      "data_loading_share": float(np.sum(data_s) / np.sum(step_s))}  # fmt: skip
-        args = self.args
+        opts = self.options
         result = {
             "method": self.method, "dataset": self.dataset, "seed": self.seed, "goal_dims": policy_cfg.get("goal_dims"),
             "steps": steps, "batch_size": samples_per_step,
@@ -253,9 +255,9 @@ class Run(CalibratedRun):
             "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
             "resumed": train.get("resumed", 0),
             "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
-            "calibration": calibration, "use_amp": args.use_amp, "threads": args.threads or None,
-            "machine": machine_info(), "revision": git_revision(), "budget": args.budget, "tag": args.tag,
-            "train_args": list(args.train_args), "eval_batch_size": args.eval_batch_size,
+            "calibration": calibration, "use_amp": opts.use_amp, "threads": opts.threads or None,
+            "machine": machine_info(), "revision": git_revision(), "budget": opts.budget_name, "tag": opts.tag,
+            "train_args": list(opts.train_args), "eval_batch_size": opts.eval_batch_size,
             "refine_warmup_fraction": self.budget.refine_warmup_fraction or None,
             "policy_recipe": {k: policy_cfg[k] for k in RECIPE_FIELDS if k in policy_cfg},
         }  # fmt: skip

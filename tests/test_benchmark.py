@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks import calibration, common, report, run_benchmark, stages
+from benchmarks.options import RunOptions
 from lerobot_near import hardware
 
 LINE = (
@@ -195,8 +196,7 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     commands = []
     for module in (stages, common):  # every command a stage would start
         monkeypatch.setattr(module, "run", lambda cmd, log, env=None: commands.append(cmd))
-    args = argparse.Namespace(
-        device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+    args = RunOptions(budget_name="cpu-1h", threads=1)
     budget = run_benchmark.BUDGETS["cpu-1h"]
     run_dir = tmp_path / "runs" / "near_play_seed0"
     _finished_run_dir(run_dir)
@@ -212,7 +212,7 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
             shutil.rmtree(path)
         else:
             path.unlink()
-    args.eval_batch_size = 5  # --eval_batch_size: lerobot-eval steps 5 envs together
+    run.options = replace(args, eval_batch_size=5)  # --eval_batch_size: lerobot-eval steps 5 envs together
     with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
         run.result()
     assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval") and "--eval.batch_size=5" in commands[0]
@@ -225,8 +225,7 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
     the budget's default, and a baseline's frames per step count its batch multiplier."""
     monkeypatch.setattr(stages, "run", lambda cmd, log, env=None: None)
     monkeypatch.setattr(common, "run", lambda cmd, log, env=None: None)
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[f"--batch_size={saved}"],
-                              threads=1, budget="cpu-15m", tag="-b32")  # fmt: skip
+    args = RunOptions(budget_name="cpu-15m", threads=1, tag="-b32", train_args=(f"--batch_size={saved}",))
     run_dir = tmp_path / "runs" / f"{method}_play_seed0"
     _finished_run_dir(run_dir)
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
@@ -245,7 +244,7 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
 
 def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
     """OGBench's 1024 frames per step: the loader's 256 plus 3 x 256 drawn from memory, counted in the result."""
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-1h", tag="")
+    args = RunOptions(budget_name="cpu-1h", threads=1)
     budget = run_benchmark.BUDGETS["cpu-1h"]
     for method in ("gcbc", "gciql", "near"):
         run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
@@ -261,8 +260,7 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
 def _calibration_run(tmp_path, monkeypatch, probe_log):
     """A cpu-15m NEaR run whose lerobot-train probes are faked: ``probe_log(steps, log_freq, started)`` returns the
     probe's wall-clock and writes its log lines; the clock and the commands are recorded."""
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
-                              tag="")  # fmt: skip
+    args = RunOptions(budget_name="cpu-15m", threads=1)
     budget = run_benchmark.BUDGETS["cpu-15m"]
     run = stages.Run("near", "noisy", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "run", args, {})
     clock, commands = [1_800_000_000.0], []
@@ -359,8 +357,7 @@ def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
 
 
 def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
-                              tag="-warmup")  # fmt: skip
+    args = RunOptions(budget_name="cpu-15m", threads=1, tag="-warmup")
     budget = replace(run_benchmark.BUDGETS["cpu-15m"], refine_warmup_fraction=0.6)
     for method, steps, expected in (("near", 50, ["--policy.train_refine_warmup_steps=30"]),
                                     ("near", 2500, ["--policy.train_refine_warmup_steps=1500"]), ("gciql", 2500, [])):  # fmt: skip
@@ -402,7 +399,7 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
         (tmp_path / "train.log").write_text("\n".join(lines) + "\n")
 
     budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=450.0)
-    run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", argparse.Namespace(), {})
+    run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", RunOptions(), {})
     attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
     check = run._step_rate_check(attempts, log_freq)
     save(500), log_until(500)
@@ -417,7 +414,7 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
     # a run 3 % short of a 340 s budget: a restart would cost its 10 s start-up again and leave fewer steps (980) than
     # it has (1000), so it goes on and ends early instead
     short_of = stages.Run("near", "play", 0, replace(budget, train_seconds=340.0), ("x", tmp_path), tmp_path / "run",
-                          argparse.Namespace(), {})  # fmt: skip
+                          RunOptions(), {})  # fmt: skip
     attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
     assert short_of._step_rate_check(attempts, log_freq)() is None
     (record,) = attempts[0]["step_rate_checks"]
@@ -426,7 +423,7 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
     # a run over a 250 s budget at step 800 with its 10 s start-up the only time left: it ends at that checkpoint,
     # where a resume would only pay the start-up again for at most a step
     spent = stages.Run("near", "play", 0, replace(budget, train_seconds=250.0), ("x", tmp_path), tmp_path / "run",
-                       argparse.Namespace(), {})  # fmt: skip
+                       RunOptions(), {})  # fmt: skip
     attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
     assert spent._step_rate_check(attempts, log_freq)() == 800
     (record,) = attempts[0]["step_rate_checks"]
@@ -436,7 +433,7 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
 def test_a_run_the_step_rate_check_ends_at_a_checkpoint_is_not_resumed(tmp_path, monkeypatch):
     """The watch's verdict "this checkpoint": the stage records that step as the run's, with one attempt."""
     budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=60.0)
-    args = argparse.Namespace(device="cpu", use_amp=False, train_args=[])
+    args = RunOptions()
     run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {})
     commands = []
 
@@ -466,8 +463,7 @@ def test_a_budget_override_needs_a_tag(tmp_path, capsys, flag):
 def test_the_quarter_hour_budget_trains_near_at_batch_32_with_t1_for_the_first_half(tmp_path, capsys):
     """cpu-15m's own recipe needs no flags and no tag; another warm-up fraction on it is a variant (a tag)."""
     budget = run_benchmark.BUDGETS["cpu-15m"]
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, train_args=[], threads=1, budget="cpu-15m",
-                              tag="")  # fmt: skip
+    args = RunOptions(budget_name="cpu-15m", threads=1)
     cmd = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "near", args, {}).train_command(
         4000, tmp_path / "train", 10, 50)
     assert "--batch_size=32" in cmd and "--policy.train_refine_warmup_steps=2000" in cmd
@@ -484,9 +480,27 @@ def test_a_budget_without_a_curve_evaluates_only_its_final_checkpoint(tmp_path, 
     evaluated = []
     monkeypatch.setattr(stages, "evaluate", lambda ckpt, out, episodes, *a, **k: evaluated.append((ckpt.parent.name, episodes)) or {})
     budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3, curve_episodes=0)
-    args = argparse.Namespace(device="cpu", eval_batch_size=1)
+    args = RunOptions()
     stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {}).evaluate(10)
     assert evaluated == [("000010", 3)]
+
+
+def test_the_options_take_the_budgets_threads_and_bf16_where_the_device_has_it(monkeypatch):
+    """--threads=0 and --use_amp=auto are resolved once, when the options are built."""
+    from benchmarks import options
+
+    budget = run_benchmark.BUDGETS["cpu-1h"]
+    flags = {"budget": "cpu-1h", "device": "cpu", "threads": 0, "use_amp": "auto", "tag": "", "train_args": None,
+             "eval_batch_size": 1}
+    monkeypatch.setattr(options, "native_bf16", lambda: False)
+    opts = RunOptions.from_args(argparse.Namespace(**flags), budget)
+    assert opts == RunOptions(budget_name="cpu-1h", threads=budget.threads, use_amp=False)
+    monkeypatch.setattr(options, "native_bf16", lambda: True)
+    assert RunOptions.from_args(argparse.Namespace(**flags), budget).use_amp is True
+    cuda = {**flags, "device": "cuda", "threads": 2, "train_args": ["--steps=5"]}
+    opts = RunOptions.from_args(argparse.Namespace(**cuda), budget)
+    assert opts.use_amp is True and opts.threads == 2 and opts.train_args == ("--steps=5",)
+    assert RunOptions.from_args(argparse.Namespace(**{**cuda, "use_amp": "false"}), budget).use_amp is False
 
 
 def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):
@@ -505,13 +519,14 @@ def test_a_run_saves_exactly_the_budgets_checkpoints_the_last_at_the_final_step(
 
 
 _TRAIN_IN_A_CHILD = """
-import argparse, json, sys
+import json, sys
 from dataclasses import replace
 from pathlib import Path
 from benchmarks import run_benchmark, stages
+from benchmarks.options import RunOptions
 root, run_dir, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
-args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
-                          train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])
+tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
+args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
 budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
 run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, {})
 print(json.dumps(run.train(steps)))
@@ -559,8 +574,8 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     first_saved = max(common.checkpoints(run_dir / "train"))
     assert first_saved < steps and not (run_dir / "train.json").exists()
 
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
-                              train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2"])  # fmt: skip
+    tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
+    args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
     budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), run_dir, args, env)
     record = run.train(steps)
@@ -589,9 +604,9 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    args = argparse.Namespace(device="cpu", eval_batch_size=1, use_amp=False, threads=1, budget="smoke", tag="",
-                              train_args=["--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2",
-                                          "--policy.dim_model=16", "--policy.n_layers=1", "--policy.n_heads=2"])  # fmt: skip
+    tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2", "--policy.dim_model=16",
+            "--policy.n_layers=1", "--policy.n_heads=2")
+    args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
     # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
     budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=6, train_seconds=60.0)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), tmp_path / "run", args, env)
