@@ -133,13 +133,6 @@ class Run(CalibratedRun):
             return json.loads(path.read_text())
         train_dir, log = self.run_dir / "train", self.run_dir / "train.log"
         log_freq = max(min(steps // 20, 200), 1)
-        legacy_wall = self.run_dir / "train_wall_s.txt"  # runs finished before the stages had files of their own
-        if legacy_wall.exists() and steps in checkpoints(train_dir):
-            rss = self.run_dir / "train_peak_rss_mb.txt"
-            record = {"steps": steps, "log_freq": log_freq, "wall_s": float(legacy_wall.read_text()),
-                      "peak_rss_mb": float(rss.read_text()) if rss.exists() else None, "log": parse_train_log(log, log_freq)}  # fmt: skip
-            write_text_atomic(path, json.dumps(record))
-            return record
         attempts_path = self.run_dir / "train_attempts.json"
         last_saved = train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
         if last_saved.exists():  # LeRobot's own resume: weights, optimizer, scheduler, EMA and step count
