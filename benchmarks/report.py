@@ -261,7 +261,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
 def make_figures(out: Path, results: list[dict]) -> list[Path]:
     import matplotlib
 
-    from lerobot_near.policies.near.diagnostics import plot_success_length_cdf
+    from lerobot_near.tools.diagnostics import plot_success_length_cdf
 
     matplotlib.use("Agg")
     figures = []

@@ -16,10 +16,10 @@ from lerobot_near.datasets.collect import CollectConfig
 from lerobot_near.datasets.convert import ConvertConfig
 from lerobot_near.envs.config import OGBenchEnvConfig
 from lerobot_near.policies.near.configuration_near import NEaRConfig
-from lerobot_near.policies.near.diagnostics import DiagnoseConfig
-from lerobot_near.policies.near.release import ReleaseConfig
 from lerobot_near.policies.near_graph.build import BuildGraphConfig
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+from lerobot_near.tools.diagnostics import DiagnoseConfig
+from lerobot_near.tools.release import ReleaseConfig
 
 ROOT = Path(__file__).parents[1]
 README = (ROOT / "README.md").read_text()

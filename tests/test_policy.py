@@ -348,8 +348,8 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     Measured on the training episodes: a 150-step model of 8 synthetic episodes does not generalise, and what
     is tested here is the measurement (a real val split is what the benchmark passes).
     """
-    from lerobot_near.policies.near.diagnostics import DiagnoseConfig, run_diagnostics
-    from lerobot_near.policies.near.held_out import held_out_errors
+    from lerobot_near.tools.diagnostics import DiagnoseConfig, run_diagnostics
+    from lerobot_near.tools.held_out import held_out_errors
 
     ds, _ = tiny_dataset
     val = ds
@@ -431,7 +431,7 @@ def make_tiny_policy_like(policy, **overrides) -> NEaRPolicy:
 
 
 def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, capsys):
-    from lerobot_near.policies.near import diagnostics
+    from lerobot_near.tools import diagnostics
 
     for bad in (str(tmp_path / "missing"), "nobody/no-such-repo"):
         monkeypatch.setattr(sys, "argv", ["lerobot-near-diagnose", f"--policy_path={bad}", "--n_episodes=0"])
@@ -511,7 +511,7 @@ def test_lerobot_near_upgrade_makes_a_checkpoint_with_the_retired_fields_load(tr
     from lerobot.configs import PreTrainedConfig
 
     from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
-    from lerobot_near.policies.near.upgrade import upgrade_checkpoint
+    from lerobot_near.tools.upgrade import upgrade_checkpoint
 
     policy = trained[0]
     policy.save_pretrained(tmp_path)

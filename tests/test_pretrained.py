@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from lerobot_near.policies.near.release import actions_at
+from lerobot_near.tools.release import actions_at
 
 ROOT = Path(__file__).parents[1]
 RELEASES = ["near-cube-single-play", "near-cube-single-noisy"]
@@ -43,7 +43,7 @@ def test_shipped_checkpoint_loads_by_hub_id_offline(tmp_path):
     (repo / "refs").mkdir()
     (repo / "refs" / "main").write_text(commit)
     code = (
-        "import json, sys\nfrom lerobot_near.policies.near.release import actions_at\n"
+        "import json, sys\nfrom lerobot_near.tools.release import actions_at\n"
         f"fixture = json.load(open({str(GOLDEN / f'{name}.json')!r}))\n"
         "print(json.dumps(actions_at(sys.argv[1], fixture['observations'], seed=fixture['seed'])))"
     )

@@ -12,8 +12,8 @@ import torch
 from helpers import make_tiny_policy, train
 
 from lerobot_near.core.atomic import OutputExistsError
-from lerobot_near.policies.near import release
 from lerobot_near.policies.near.modeling_near import NEaRPolicy
+from lerobot_near.tools import release
 
 RELEASE_FILES = {
     "README.md", "config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",

@@ -370,7 +370,7 @@ def test_diagnose_records_when_each_object_reached_its_goal():
 
     from lerobot_near.core.constants import OBS_GOAL
     from lerobot_near.envs.layout import goal_object_groups
-    from lerobot_near.policies.near.diagnostics import object_progress
+    from lerobot_near.tools.diagnostics import object_progress
 
     spec = describe("cube-double-v0")
     groups = goal_object_groups(spec.state_names, ["objects"])

@@ -90,7 +90,7 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     held_out = None
     if cfg.val_dataset_root:
-        from lerobot_near.policies.near.held_out import held_out_errors
+        from lerobot_near.tools.held_out import held_out_errors
 
         held_out = held_out_errors(policy, pre, cfg.val_dataset_root)
         write_text_atomic(out_dir / HELD_OUT_FILE, json.dumps(held_out))

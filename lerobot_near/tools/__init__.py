@@ -1,0 +1,1 @@
+"""Commands over checkpoints (diagnose, held-out errors, release, upgrade); policies never import them."""
