@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import calibration, common, report, run_benchmark, stages
+from benchmarks import calibration, common, report, run_benchmark, stages, tables
 from benchmarks.options import RunOptions
 from lerobot_near import hardware
 
@@ -368,7 +368,7 @@ def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same
                        tmp_path / "p", args, {})  # fmt: skip
     assert not any("train_refine_warmup" in c for c in plain.train_command(2500, tmp_path / "train", 10, 50))
     # a recipe of its own in the report, and a fraction that is not one is refused before any work
-    assert report.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != report.recipe({"method": "near"})
+    assert tables.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != tables.recipe({"method": "near"})
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", "--tag=-w", "--refine_warmup_fraction=1.0", f"--report_dir={tmp_path}"])
     assert "--refine_warmup_fraction must be in [0, 1)" in capsys.readouterr().err
