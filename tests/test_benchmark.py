@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import time
 from dataclasses import replace
@@ -37,6 +38,46 @@ def _held_out(id_r2: float, plan_r2: float) -> dict:
             "plan_next_token_r2": {"effector_xyz": plan_r2, "gripper": 0.5, "cube_xyz": 0.9, "all_varying_dims": 0.7}}  # fmt: skip
 
 
+NUMBER = re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)([KMB]?)(?![\w.])")
+
+
+def _numbers(cell: str) -> list[float]:
+    """The numbers in a table cell, in order: "**56 ± 6**" -> [56, 6], "10 × 4" -> [10, 4], "1.2K" -> [1200];
+    none in "avx2" or "–"."""
+    return [float(n) * {"": 1, "K": 1e3, "M": 1e6, "B": 1e9}[s] for n, s in NUMBER.findall(cell)]
+
+
+def _table(markdown: str, column: str) -> list[dict[str, str]]:
+    """The rows, as {header: cell}, of the report's one Markdown table that has ``column``."""
+    tables, rows, header = [], [], None
+    for line in [*markdown.splitlines(), ""]:
+        if not line.startswith("|"):
+            if header:
+                tables.append((header, rows))
+            rows, header = [], None
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if header is None:
+            header = cells
+        elif not set(line) <= {"|", "-"}:
+            assert len(cells) == len(header), line
+            rows.append(dict(zip(header, cells, strict=True)))
+    (found,) = [rows for header, rows in tables if column in header]
+    return found
+
+
+def _row(rows: list[dict[str, str]], *names: str, dataset: str | None = None) -> dict[str, str]:
+    """The one row whose first cell holds every one of ``names`` (and whose dataset is ``dataset``)."""
+    first = next(iter(rows[0]))
+    (row,) = [r for r in rows if all(n in r[first] for n in names) and dataset in (None, r.get("dataset"))]
+    return row
+
+
+def _close(cell: str, *expected: float, abs: float = 0.5) -> None:
+    """A cell's numbers are ``expected``, within what its rounding can hide."""
+    assert _numbers(cell) == pytest.approx(list(expected), abs=abs), cell
+
+
 def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None,
               episodes_per_task=None, **extra):
     final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
@@ -61,23 +102,48 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     coarse = {**_held_out(0.9, 0.8), "plan_waypoint_r2": {"objects": 0.55}}
     _fake_run(tmp_path, "near", "play", 0, [0, 0, 0, 0, 0], tag="-coarse", held_out=coarse)
     report.write_report(tmp_path, "smoke", run_benchmark.BUDGETS["smoke"])
-    table = (tmp_path / "results.md").read_text()
-    near_row = next(line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play"))
-    assert "| 10 × 4 | 40 |" in near_row  # steps × samples per step, and the samples seen
-    # sample std over the seeds (ddof = 1), one decimal below 1
-    assert "| 2 | 100 ± 0.0 | 70 ± 14 | 60 ± 0.0 | 40 ± 0.0 | 10 ± 14 | **56 ± 6** | 0.50 | 2.0 % |" in near_row
+    md = (tmp_path / "results.md").read_text()
+    main = _table(md, "overall")
+    near = _row(main, "near (", dataset="play")
+    _close(near["steps × batch"], 10, 4)  # steps × samples per step
+    _close(near["samples"], 40)  # the samples seen
+    _close(near["seeds"], 2)
+    # mean and sample std over the seeds (ddof = 1: 80 and 60 are 70 ± 14, not ± 10)
+    tasks = [(100, 0), (70, 14.14), (60, 0), (40, 0), (10, 14.14)]
+    for t, (mean, std) in enumerate(tasks, 1):
+        _close(near[f"task {t}"], mean, std)
+    _close(near["overall"], 56, 5.66)
+    _close(near["s/step"], 0.5, abs=0.005)
+    _close(near["data share"], 2.0, abs=0.05)
+    # below 1 the std keeps a decimal: two seeds 98.0 and 98.8 are 98 ± 0.6, not ± 0
+    mean, std = _numbers(tables.mean_std([98.0, 98.8]))
+    assert mean == pytest.approx(98.4, abs=0.5) and std == pytest.approx(0.57, abs=0.06)
     # a goal-dims variant gets its own row, not mixed into the seeds of the other
-    cube_row = next(line for line in table.splitlines() if line.startswith("| near-cube (this repo goal dims [19, 20, 21]) | play"))
-    assert "| 1 | 100 | 100 | 100 | 100 | 100 | **100** |" in cube_row
-    assert "| gcbc (this repo) | noisy |" in table
-    assert "| NEaR (paper) | 93 ± 2 | 98 ± 1 |" in table and "| GCIQL (OGBench) | 68 ± 6 | 99 ± 1 |" in table
-    assert "1 episodes per task" in table and "OGBench: 50" in table  # the table says when the budget is smaller
+    cube = _row(main, "near-cube (", dataset="play")
+    assert _numbers(cube["method"]) == [19, 20, 21]
+    _close(cube["seeds"], 1)
+    for t in range(1, 6):
+        _close(cube[f"task {t}"], 100)
+    _close(cube["overall"], 100)
+    _row(main, "gcbc (", dataset="noisy")
+    references = _table(md, "noisy")
+    _close(_row(references, "NEaR (paper)")["play"], 93, 2)
+    _close(_row(references, "NEaR (paper)")["noisy"], 98, 1)
+    _close(_row(references, "GCIQL (OGBench)")["play"], 68, 6)
+    _close(_row(references, "GCIQL (OGBench)")["noisy"], 99, 1)
+    assert "1 episodes per task" in md and "OGBench: 50" in md  # the table says when the budget is smaller
     # the held-out table: inverse model at j = 1 and j = stride, planner per dim group, averaged over seeds
-    held = [line for line in table.splitlines() if line.startswith("| near (this repo goal: all dims) | play | 0.85")]
-    assert held == ["| near (this repo goal: all dims) | play | 0.85 | 0.65 | 0.70 | 0.50 | 0.90 | – | 0.70 | – |"], table
+    held = _table(md, "plan: gripper")
+    near_held = _row(held, "near (", dataset="play")
+    inverse = [c for c in near_held if c.startswith("inverse model j")]
+    assert [_numbers(c) for c in inverse] == [[1], [8]]
+    plan = ("effector xyz", "gripper", "cube xyz", "objects", "all varying dims")
+    columns = [*inverse, *(f"plan: {k}" for k in plan), "waypoint: objects"]
+    expected = [[0.85], [0.65], [0.70], [0.50], [0.90], [], [0.70], []]  # "–": not measured
+    for column, value in zip(columns, expected, strict=True):
+        _close(near_held[column], *value, abs=0.005)
     # a coarse-to-fine run's waypoint, in the last column
-    assert any(line.startswith("| near-coarse (") and line.endswith("| 0.55 |") for line in table.splitlines()), table
-    assert "inverse model j = 8" in table
+    _close(_row(held, "near-coarse (")["waypoint: objects"], 0.55, abs=0.005)
     summary = json.loads((tmp_path / "results.json").read_text())["summary"]
     assert summary["near-cube/play"]["overall_mean"] == 100 and summary["near-cube/play"]["n_seeds"] == 1
     all_dims = summary["near/play"]
@@ -91,15 +157,19 @@ def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     _fake_run(tmp_path, "near", "noisy", 0, [90] * 5, goal_dims=[19, 20, 21], tag="-fp32")
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["near-fp32_noisy_seed0.json", "near_noisy_seed0.json"]
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
-    rows = [line for line in (tmp_path / "results.md").read_text().splitlines() if line.startswith("| near")]
-    assert len(rows) == 2 and any("**90**" in r for r in rows) and any("**50**" in r for r in rows)
-    assert all(r.endswith("| 01234567 |") for r in rows)
+    rows = [r for r in _table((tmp_path / "results.md").read_text(), "overall") if r["method"].startswith("near")]
+    assert sorted(_numbers(r["overall"]) for r in rows) == [[50], [90]]
+    assert [r["revision"] for r in rows] == ["01234567"] * 2
     # OGBench's own JAX run (benchmarks/parity/ogbench_reference_run.py): its row names the implementation and
     # takes the recorded training time, since there is no LeRobot log
     _fake_run(tmp_path, "gciql", "noisy", 0, [20] * 5, tag="-ogbench-jax", implementation="OGBench JAX", train_wall_s=3540.0)
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
-    (jax_row,) = [r for r in (tmp_path / "results.md").read_text().splitlines() if r.startswith("| gciql-ogbench-jax (OGBench JAX)")]
-    assert "| 10 × 4 | 40 | 59 | 1 |" in jax_row and "**20**" in jax_row
+    jax = _row(_table((tmp_path / "results.md").read_text(), "overall"), "gciql-ogbench-jax (OGBench JAX)")
+    _close(jax["steps × batch"], 10, 4)
+    _close(jax["samples"], 40)
+    _close(jax["train min"], 59)
+    _close(jax["seeds"], 1)
+    _close(jax["overall"], 20)
 
 
 def test_runs_of_one_name_with_different_configs_get_a_row_each_that_names_its_config(tmp_path):
@@ -112,15 +182,16 @@ def test_runs_of_one_name_with_different_configs_get_a_row_each_that_names_its_c
     _fake_run(tmp_path, "near", "play", 3, [40] * 5, policy_recipe={**two_layers, "n_layers": 4}, loader_batch_size=32)
     _fake_run(tmp_path, "near", "noisy", 0, [60] * 5, policy_recipe=two_layers, loader_batch_size=64)
     report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
-    lines = (tmp_path / "results.md").read_text().split("Held-out")[0].splitlines()
-    rows = {tuple(r.split(" | ")[:2]): r for r in lines if r.startswith("| near")}
-    name = "| near (this repo goal: all dims)"
+    rows = _table((tmp_path / "results.md").read_text(), "overall")
     assert len(rows) == 4
-    pooled = rows[(f"{name} [n_layers=2, optimizer_lr=0.001, batch_size=32]", "play")]
-    assert "**90 ± 14**" in pooled and " | 2 | " in pooled
-    assert "**0**" in rows[(f"{name} [config not recorded]", "play")]
-    assert "**40**" in rows[(f"{name} [n_layers=4, optimizer_lr=0.001, batch_size=32]", "play")]
-    assert "**60**" in rows[(name, "noisy")]  # one config on a dataset: its row keeps the plain name
+    pooled = _row(rows, "near (", "n_layers=2", "optimizer_lr=0.001", "batch_size=32", dataset="play")
+    _close(pooled["overall"], 90, 14.14)
+    _close(pooled["seeds"], 2)
+    _close(_row(rows, "near (", "config not recorded", dataset="play")["overall"], 0)
+    _close(_row(rows, "near (", "n_layers=4", "batch_size=32", dataset="play")["overall"], 40)
+    noisy = _row(rows, "near (", dataset="noisy")
+    _close(noisy["overall"], 60)
+    assert "[" not in noisy["method"]  # one config on a dataset: its row keeps the plain name
 
 
 def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(tmp_path):
@@ -144,15 +215,25 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
               calibration=hour)
     _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, tag="-ogbench-jax", implementation="OGBench JAX")
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
-    rows = [r for r in (tmp_path / "results.md").read_text().splitlines() if r.startswith("| cube-double-play |")]
-    rest = "| **12** (1 seed: 12 EPYC avx2; 60 min) | 40 ± 5 | 60 ± 4 (GCIVL + dual goal repr.) |"
-    assert rows == [
-        "| cube-double-play | shipped config (tags: none, '-epyc') | **13 ± 1** (2 seeds: 14 Xeon AMX, 12 EPYC avx2; "
-        f"60 min; 10/50 episodes per task) {rest}",
-        "| cube-double-play | `--policy.future_offsets=[8,16]` (tags: '-wide', '-wide2') | **39 ± 1** (2 seeds: 40 EPYC "
-        f"avx2, 38 EPYC avx2; 60 min) {rest}",
-        f"| cube-double-play | `--policy.future_offsets=[8,16]`, 15 min (tags: '-wide-15m') | **0** (1 seed: 0 EPYC avx2; 15 min) {rest}",
-    ], rows
+    rows = _table((tmp_path / "results.md").read_text(), "NEaR recipe")
+    assert [r["dataset"] for r in rows] == ["cube-double-play"] * 3
+    shipped, wide, quarter = rows  # the shipped config first, then the flags, the longer wall-clock first
+    # each recipe: its flags (not the speed-only one), its wall-clock where not the budget's, its tags
+    assert "shipped config" in shipped["NEaR recipe"] and all(t in shipped["NEaR recipe"] for t in ("none", "-epyc"))
+    assert "future_offsets" in wide["NEaR recipe"] and "energy_grad" not in wide["NEaR recipe"]
+    assert _numbers(wide["NEaR recipe"]) == [8, 16] and all(t in wide["NEaR recipe"] for t in ("-wide", "-wide2"))
+    assert _numbers(quarter["NEaR recipe"]) == [8, 16, 15] and "-wide-15m" in quarter["NEaR recipe"]
+    # mean ± std, the seeds, each seed's success (its machine beside it), the minutes, the episodes per task
+    _close(shipped["NEaR (this repo)"], 13, 1.41, 2, 14, 12, 60, 10, 50)
+    cell = shipped["NEaR (this repo)"]
+    assert cell.index("Xeon AMX") < cell.index("EPYC avx2")  # seed 0's, then seed 1's
+    _close(wide["NEaR (this repo)"], 39, 1.41, 2, 40, 38, 60)
+    _close(quarter["NEaR (this repo)"], 0, 1, 0, 15)
+    for row in rows:  # GCIQL's shipped config (not OGBench's JAX run) and the published numbers beside each
+        _close(row["GCIQL (this repo)"], 12, 1, 12, 60)
+        assert "EPYC avx2" in row["GCIQL (this repo)"]
+        _close(row["GCIQL (OGBench)"], 40, 5)
+        _close(row["strongest known"], 60, 4)
 
 
 # The three CPUs this project has run on, as /proc/cpuinfo lists them (flags abridged, order kept).
@@ -350,10 +431,13 @@ def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
         _fake_run(tmp_path, "near", "noisy", seed, [80] * 5, calibration={"steps": 10, "core_matmul_gflops": rate})
     _fake_run(tmp_path, "near", "play", 0, [80] * 5, calibration={"steps": 10})
     report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
-    rows = [r for r in (tmp_path / "results.md").read_text().split("Held-out")[0].splitlines() if r.startswith("| near")]
-    (noisy,) = [r for r in rows if "| noisy |" in r]
-    (play,) = [r for r in rows if "| play |" in r]
-    assert noisy.endswith("| 0.50 | 2.0 % | 35-88 | 01234567 |") and play.endswith("| 0.50 | 2.0 % | – | 01234567 |")
+    rows = _table((tmp_path / "results.md").read_text(), "overall")
+    noisy, play = _row(rows, "near (", dataset="noisy"), _row(rows, "near (", dataset="play")
+    _close(noisy["core GFLOP/s"], 35.2, 88.4)  # the range of the seeds' rates
+    assert _numbers(play["core GFLOP/s"]) == []  # not measured
+    for row in (noisy, play):
+        _close(row["s/step"], 0.5, abs=0.005)
+        assert row["revision"] == "01234567"
 
 
 def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
