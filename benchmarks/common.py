@@ -27,20 +27,20 @@ MALLOC_REUSE = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TRIM_THRESHOLD_
 
 def subprocess_env(threads: int = 0) -> dict:
     """The environment of every command the benchmark runs: headless GL, offline hub, no wandb, malloc that
-    reuses freed memory (the user's own settings win); with ``threads``, that many for torch and its compiler."""
+    reuses freed memory (the user's settings win); with ``threads``, that many for torch and its compiler."""
     env = {**MALLOC_REUSE, **os.environ}
     env.update(MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), HF_HUB_OFFLINE="1", WANDB_MODE="disabled")
     if threads:
-        # torch.compile's inductor compiles in a pool of one worker per core by default: a run on one core would
-        # compile on the neighbour's too, and slow it (or its calibration probe) while it does
+        # torch.compile's inductor compiles in a pool of one worker per core by default: a run on one core
+        # would compile on the neighbour's too, and slow it (or its calibration probe) while it does
         env.update(OMP_NUM_THREADS=str(threads), TORCHINDUCTOR_COMPILE_THREADS=str(threads))
     return env
 
 
 def run(cmd: list[str], log: Path, env: dict | None = None, watch=None, poll_s: float = 2.0):
-    """Run a command, teeing its output to ``log``; fail loudly with the log's tail. With ``watch``, it is called
-    every ``poll_s`` while the command runs: when it returns something other than None, the command is stopped
-    and that value returned (None when the command ended by itself)."""
+    """Run a command, teeing its output to ``log``; fail loudly with the log's tail. With ``watch``, it is
+    called every ``poll_s`` while the command runs: when it returns something other than None, the command is
+    stopped and that value returned (None when the command ended by itself)."""
     log.parent.mkdir(parents=True, exist_ok=True)
     print(f"$ {' '.join(cmd)}", flush=True)
     with open(log, "w") as f:
@@ -67,12 +67,15 @@ def run(cmd: list[str], log: Path, env: dict | None = None, watch=None, poll_s: 
         # chained tracebacks (draccus wraps config errors) put the root cause far above the tail
         causes = [line for line in text.splitlines() if re.match(r"^[\w.]*(Error|Exception): ", line)]
         raise RuntimeError(
-            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: " + " | ".join(causes)
+            f"command failed ({proc.returncode}), log {log}:\n{text[-3000:]}\nerrors raised: "
+            + " | ".join(causes)
         )
     return None
 
 
-LOG_LINE = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)")
+LOG_LINE = re.compile(
+    r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*? step:(\S+) .*?loss:(\S+) .*?updt_s:(\S+) data_s:(\S+)(.*)"
+)
 
 
 def parse_train_log(log: Path, log_freq: int | None = None, start_step: int = 0) -> list[dict]:
@@ -91,8 +94,10 @@ def parse_train_log(log: Path, log_freq: int | None = None, start_step: int = 0)
         point = {
             "time": datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S").timestamp(),
             "step": (first + len(points) + 1) * log_freq if log_freq else _number(step),
-            "loss": float(loss), "updt_s": float(updt), "data_s": float(data),
-        }  # fmt: skip
+            "loss": float(loss),
+            "updt_s": float(updt),
+            "data_s": float(data),
+        }
         for key, value in re.findall(r"(\w+):(-?[\d.e+-]+)", rest):
             if key in ("near_loss", "action_loss", "energy_drop", "step_size", "critic_loss", "actor_loss"):
                 point[key] = float(value)
@@ -113,30 +118,56 @@ def checkpoints(train_dir: Path) -> dict[int, Path]:
     return dict(sorted((int(p.name), p / "pretrained_model") for p in found))
 
 
-def evaluate(ckpt: Path, out: Path, episodes: int, device: str, env: dict, extra_args: tuple[str, ...] = (),
-             task: str = "cube-single-v0", batch_size: int = 1) -> dict:
+def evaluate(
+    ckpt: Path,
+    out: Path,
+    episodes: int,
+    device: str,
+    env: dict,
+    extra_args: tuple[str, ...] = (),
+    task: str = "cube-single-v0",
+    batch_size: int = 1,
+) -> dict:
     """lerobot-eval on the five tasks of OGBench env ``task`` (cached in ``out``); ``extra_args`` e.g. policy
-    overrides; ``batch_size`` envs stepped together in this process (one batched planning call for all of them).
-    LeRobot's default, one process per env, costs ~0.8 GB each and no speed on a core per run: two evaluations of
-    10 envs side by side ran this project's 24 GiB machine out of memory."""
+    overrides; ``batch_size`` envs stepped together in this process (one batched planning call for all of
+    them). LeRobot's default, one process per env, costs ~0.8 GB each and no speed on a core per run: two
+    evaluations of 10 envs side by side ran this project's 24 GiB machine out of memory."""
     info_path = out / "eval_info.json"
     if not info_path.exists():
         if out.exists():
             shutil.rmtree(out)
         cmd = [
-            str(BIN / "lerobot-eval"), f"--policy.path={ckpt}", f"--policy.device={device}", "--env.type=ogbench",
-            f"--env.task={task}", "--env.render_goal=false", "--env.video=false",
-            f"--eval.n_episodes={episodes}", f"--eval.batch_size={batch_size}", "--eval.use_async_envs=false",
-            f"--output_dir={out}", *extra_args,
-        ]  # fmt: skip
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={ckpt}",
+            f"--policy.device={device}",
+            "--env.type=ogbench",
+            f"--env.task={task}",
+            "--env.render_goal=false",
+            "--env.video=false",
+            f"--eval.n_episodes={episodes}",
+            f"--eval.batch_size={batch_size}",
+            "--eval.use_async_envs=false",
+            f"--output_dir={out}",
+            *extra_args,
+        ]
         run(cmd, out.parent / f"{out.name}.log", env)
     info = json.loads(info_path.read_text())
     # string keys, as they come back from result.json
     per_task = {str(t["task_id"]): 100 * float(np.mean(t["metrics"]["successes"])) for t in info["per_task"]}
-    return {"per_task": per_task, "overall": float(info["overall"]["pc_success"]), "eval_s": info["overall"].get("eval_s")}
+    return {
+        "per_task": per_task,
+        "overall": float(info["overall"]["pc_success"]),
+        "eval_s": info["overall"].get("eval_s"),
+    }
 
 
 def git_revision() -> str:
     proc = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=ROOT)
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=ROOT)
-    return proc.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "") if proc.returncode == 0 else "unknown"
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, cwd=ROOT
+    )
+    return (
+        proc.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+        if proc.returncode == 0
+        else "unknown"
+    )

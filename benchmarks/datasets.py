@@ -1,7 +1,7 @@
 """The benchmark's dataset names, the OGBench env and dataset type each means, and the published numbers.
 
-cube-single's datasets keep their short names (``play``, ``noisy``: every committed cube-single row uses them);
-the rest of OGBench's manipulation suite is named as OGBench names it, without the version
+cube-single's datasets keep their short names (``play``, ``noisy``: every committed cube-single row uses
+them); the rest of OGBench's manipulation suite is named as OGBench names it, without the version
 (``cube-double-play``, ``scene-noisy``, ``puzzle-3x3-play``).
 """
 
@@ -9,17 +9,25 @@ from __future__ import annotations
 
 CUBE_SINGLE = ("play", "noisy")
 SUITE = (
-    "cube-double-play", "scene-play", "puzzle-3x3-play",
-    "cube-double-noisy", "scene-noisy", "puzzle-3x3-noisy",
-)  # fmt: skip
+    "cube-double-play",
+    "scene-play",
+    "puzzle-3x3-play",
+    "cube-double-noisy",
+    "scene-noisy",
+    "puzzle-3x3-noisy",
+)
 DATASETS = CUBE_SINGLE + SUITE
 DATASET_TYPES = ("play", "noisy")
 
-# Success (%) on the standard goal-conditioned protocol (5 tasks x 50 episodes), from the papers: OGBench's GCIQL
-# (arXiv:2410.20092, Table 2: 1M steps x 1024 on a GPU, 8 seeds) and the strongest number known for the dataset,
-# with its method (that method's paper).
+# Success (%) on the standard goal-conditioned protocol (5 tasks x 50 episodes), from the papers: OGBench's
+# GCIQL (arXiv:2410.20092, Table 2: 1M steps x 1024 on a GPU, 8 seeds) and the strongest number known for the
+# dataset, with its method (that method's paper).
 SUITE_REFERENCES = {
-    "cube-double-play": {"gciql_ogbench": "40 ± 5", "best": "60 ± 4", "best_method": "GCIVL + dual goal repr."},
+    "cube-double-play": {
+        "gciql_ogbench": "40 ± 5",
+        "best": "60 ± 4",
+        "best_method": "GCIVL + dual goal repr.",
+    },
     "scene-play": {"gciql_ogbench": "51 ± 4", "best": "90", "best_method": "CTA"},
     "puzzle-3x3-play": {"gciql_ogbench": "95 ± 1", "best": "95 ± 1", "best_method": "GCIQL (OGBench)"},
     "cube-double-noisy": {"gciql_ogbench": "23 ± 3", "best": "54 ± 5", "best_method": "CoGHP"},

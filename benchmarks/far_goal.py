@@ -1,12 +1,14 @@
 """Go/no-go numbers for the far-goal layer (policies/near_graph) on one near_graph checkpoint.
 
     python -m benchmarks.far_goal --policy_path=<near_graph folder> --task=puzzle-3x3-play-v0 \\
-        --val_root=<data>/lerobot/puzzle-3x3-play-1000ep-val --n_episodes=10 --out=benchmarks/reports/cpu-1h/far_goal/x.json
-    python -m benchmarks.far_goal --dataset_root=<data>/lerobot/puzzle-3x3-play-1000ep --task=puzzle-3x3-play-v0 \\
-        --val_root=<...>-val --n_episodes=0 --out=...   # the graph alone, before any NEaR is trained
+        --val_root=<data>/lerobot/puzzle-3x3-play-1000ep-val --n_episodes=10 \\
+        --out=benchmarks/reports/cpu-1h/far_goal/x.json
+    python -m benchmarks.far_goal --dataset_root=<data>/lerobot/puzzle-3x3-play-1000ep \\
+        --task=puzzle-3x3-play-v0 --val_root=<...>-val --n_episodes=0 \\
+        --out=...   # the graph alone, before any NEaR is trained
 
-1. The graph as a distance: Spearman correlation of its cost-to-go with the true steps between two frames of one
-   held-out episode (and the share of such pairs it has no path for).
+1. The graph as a distance: Spearman correlation of its cost-to-go with the true steps between two frames of
+   one held-out episode (and the share of such pairs it has no path for).
 2. Rollouts on OGBench's five tasks through LeRobot's own ``rollout`` (lerobot-eval's): success, and how often
    NEaR reaches the subgoal it is handed (a subgoal counts as reached when a later call starts in its node),
    and the planning time per replanning call, the subgoal choice included.
@@ -24,7 +26,9 @@ import numpy as np
 import torch
 
 
-def graph_spearman(policy, pre_stats: dict, val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0) -> dict:
+def graph_spearman(
+    policy, pre_stats: dict, val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0
+) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.utils.constants import OBS_STATE
     from scipy.stats import spearmanr
@@ -33,8 +37,12 @@ def graph_spearman(policy, pre_stats: dict, val_root: str, pairs: int = 2000, ma
     from lerobot_near.core.state_memory import StateMemory
 
     cfg = policy.config
-    memory = StateMemory.from_dataset_meta(LeRobotDatasetMetadata(repo_id=f"local/{Path(val_root).name}", root=val_root))
-    normalize = feature_normalizer(pre_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
+    memory = StateMemory.from_dataset_meta(
+        LeRobotDatasetMetadata(repo_id=f"local/{Path(val_root).name}", root=val_root)
+    )
+    normalize = feature_normalizer(
+        pre_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor
+    )
     values = normalize(memory.states)[:, cfg.goal_dims].numpy()
     nodes = policy.graph.node_of(values)
     rng = np.random.default_rng(seed)
@@ -43,14 +51,21 @@ def graph_spearman(policy, pre_stats: dict, val_root: str, pairs: int = 2000, ma
     end = np.minimum(start + gap, memory.episode_end.numpy()[start] - 1)
     keep = end > start
     start, end = start[keep], end[keep]
-    cost = np.array([policy.graph.to_goal(int(nodes[b]))[0][nodes[a]] for a, b in zip(start, end, strict=True)])
+    cost = np.array(
+        [policy.graph.to_goal(int(nodes[b]))[0][nodes[a]] for a, b in zip(start, end, strict=True)]
+    )
     finite = np.isfinite(cost)
     rho = spearmanr(cost[finite], end[finite] - start[finite]).statistic if finite.sum() > 2 else float("nan")
-    return {"pairs": int(len(cost)), "no_path": float(1 - finite.mean()), "spearman": float(rho), "max_gap": max_gap}
+    return {
+        "pairs": int(len(cost)),
+        "no_path": float(1 - finite.mean()),
+        "spearman": float(rho),
+        "max_gap": max_gap,
+    }
 
 
 def graph_from_dataset(root: str):
-    """A near_graph policy (untrained NEaR) built on a training dataset: its graph, the stats, the build seconds."""
+    """A near_graph policy (untrained NEaR) built on a training dataset, its stats and the build seconds."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
 
@@ -63,9 +78,9 @@ def graph_from_dataset(root: str):
 
 
 def subgoal_reach(plan_log: list[dict], row: int, n_calls: int, cells=None) -> tuple[int, int]:
-    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls. A subgoal
-    is reached when a later call starts in its node, or, given the graph's ``cells``, in a node at most one cell
-    away on every goal dim (about a success radius: what OGBench's test would call there)."""
+    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls. A
+    subgoal is reached when a later call starts in its node, or, given the graph's ``cells``, in a node at
+    most one cell away on every goal dim (about a success radius: what OGBench's test would call there)."""
     handed = reached = 0
     calls = plan_log[:n_calls]
 
@@ -84,14 +99,22 @@ def subgoal_reach(plan_log: list[dict], row: int, n_calls: int, cells=None) -> t
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy_path", default=None, help="a near_graph checkpoint folder")
-    p.add_argument("--dataset_root", default=None, help="instead: build the graph from this training dataset alone")
+    p.add_argument(
+        "--dataset_root", default=None, help="instead: build the graph from this training dataset alone"
+    )
     p.add_argument("--task", required=True, help="OGBench env, e.g. puzzle-3x3-play-v0")
-    p.add_argument("--val_root", default=None, help="the held-out split (LeRobotDataset folder) for the distance check")
+    p.add_argument(
+        "--val_root", default=None, help="the held-out split (LeRobotDataset folder) for the distance check"
+    )
     p.add_argument("--n_episodes", type=int, default=10, help="per task")
     p.add_argument("--batch_size", type=int, default=5)
     p.add_argument("--task_ids", default="1,2,3,4,5")
     p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--policy_overrides", default="", help="comma-separated field=value (json values), e.g. graph_reach_steps=60")
+    p.add_argument(
+        "--policy_overrides",
+        default="",
+        help="comma-separated field=value (json values), e.g. graph_reach_steps=60",
+    )
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
@@ -108,8 +131,12 @@ def main(argv: list[str] | None = None) -> dict:
         p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")
     if args.dataset_root:
         policy, stats, build_s = graph_from_dataset(args.dataset_root)
-        result = {"dataset_root": args.dataset_root, "task": args.task, "graph_build_s": build_s,
-                  "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges}}  # fmt: skip
+        result = {
+            "dataset_root": args.dataset_root,
+            "task": args.task,
+            "graph_build_s": build_s,
+            "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges},
+        }
         if args.val_root:
             result["distance"] = graph_spearman(policy, stats, args.val_root)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -121,13 +148,22 @@ def main(argv: list[str] | None = None) -> dict:
         key, value = item.split("=", 1)
         setattr(policy.config, key, json.loads(value))
     pre, post = make_pre_post_processors(policy.config, pretrained_path=args.policy_path)
-    result = {"policy_path": args.policy_path, "task": args.task, "overrides": args.policy_overrides,
-              "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
-              "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges,
-                        "reach_steps": policy.config.graph_reach_steps,
-                        "min_dwell": policy.config.graph_min_dwell}}  # fmt: skip
+    result = {
+        "policy_path": args.policy_path,
+        "task": args.task,
+        "overrides": args.policy_overrides,
+        "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
+        "graph": {
+            "nodes": policy.config.graph_num_nodes,
+            "edges": policy.config.graph_num_edges,
+            "reach_steps": policy.config.graph_reach_steps,
+            "min_dwell": policy.config.graph_min_dwell,
+        },
+    }
     if args.val_root:
-        result["distance"] = graph_spearman(policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root)
+        result["distance"] = graph_spearman(
+            policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root
+        )
         print("distance", result["distance"], flush=True)
 
     plan_s, choose_s = [], []
@@ -166,19 +202,24 @@ def main(argv: list[str] | None = None) -> dict:
                     stats["length"].append(steps)
             env.close()
             per_task[int(task_id)] = {
-                "success": 100 * float(np.mean(stats["success"])), "episodes": len(stats["success"]),
+                "success": 100 * float(np.mean(stats["success"])),
+                "episodes": len(stats["success"]),
                 "subgoals_handed": stats["handed"],
                 "subgoal_reach_rate": stats["reached"] / stats["handed"] if stats["handed"] else None,
                 "median_length": float(np.median(stats["length"])),
-            }  # fmt: skip
+            }
             print(task_id, per_task[int(task_id)], flush=True)
     handed = sum(t["subgoals_handed"] for t in per_task.values())
     reached = sum((t["subgoal_reach_rate"] or 0) * t["subgoals_handed"] for t in per_task.values())
-    result.update(per_task=per_task, overall=float(np.mean([t["success"] for t in per_task.values()])),
-                  subgoal_reach_rate=reached / handed if handed else None, eval_s=time.perf_counter() - started,
-                  plan_ms_per_call=1000 * float(np.mean(plan_s)) if plan_s else None,
-                  subgoal_ms_per_call=1000 * float(np.mean(choose_s)) if choose_s else None,
-                  batch_size=args.batch_size)  # fmt: skip
+    result.update(
+        per_task=per_task,
+        overall=float(np.mean([t["success"] for t in per_task.values()])),
+        subgoal_reach_rate=reached / handed if handed else None,
+        eval_s=time.perf_counter() - started,
+        plan_ms_per_call=1000 * float(np.mean(plan_s)) if plan_s else None,
+        subgoal_ms_per_call=1000 * float(np.mean(choose_s)) if choose_s else None,
+        batch_size=args.batch_size,
+    )
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(json.dumps({k: v for k, v in result.items() if k != "per_task"}))

@@ -1,5 +1,5 @@
-"""The command line's settings that every run of one invocation shares, resolved once: typed fields rather than
-an argparse namespace, so what a stage reads is written down here and cannot change under it."""
+"""The command line's settings that every run of one invocation shares, resolved once: typed fields rather
+than an argparse namespace, so what a stage reads is written down here and cannot change under it."""
 
 from __future__ import annotations
 
@@ -24,8 +24,8 @@ class RunOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, budget: Budget) -> RunOptions:
-        """From run_benchmark's parsed flags: ``--threads=0`` takes the budget's, ``--use_amp=auto`` turns bf16
-        on on CUDA and on a CPU with native bf16 (avx512_bf16/amx_bf16)."""
+        """From run_benchmark's parsed flags: ``--threads=0`` takes the budget's, ``--use_amp=auto`` turns
+        bf16 on on CUDA and on a CPU with native bf16 (avx512_bf16/amx_bf16)."""
         if args.use_amp == "auto":
             use_amp = args.device.startswith("cuda") or (args.device == "cpu" and native_bf16())
         else:

@@ -51,14 +51,16 @@ def group_results(results: list[dict]) -> dict[tuple, list[dict]]:
     for r in results:
         if r["final"]:
             dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
-            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims, trained_config(r)), []).append(r)
+            by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims, trained_config(r)), []).append(
+                r
+            )
     return by
 
 
 def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
     results = [json.loads(p.read_text()) for p in sorted(report_dir.glob("runs/*.json"))]
     by = group_results(results)
-    # a name trained with several configs on one dataset gets one row per config, each labelled with its config
+    # a name trained with several configs on one dataset gets a row per config, labelled with it
     configs_of = {}
     for method, dataset, dims, config in by:
         configs_of.setdefault((method, dataset, dims), set()).add(config)
@@ -69,24 +71,34 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
 
     def order(item):
         (method, dataset, dims, config), runs = item
-        return dataset_order(dataset), dataset, METHODS.index(runs[0]["method"]), method, str(dims), str(config)
+        return (
+            dataset_order(dataset),
+            dataset,
+            METHODS.index(runs[0]["method"]),
+            method,
+            str(dims),
+            str(config),
+        )
 
     lines = [
         f"# OGBench benchmark (cube-single and the suite), budget `{budget_name}`",
         "",
-        f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles (official: "
-        f"1000). Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), seeds: the `seeds` "
-        f"column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± std over seeds. "
-        "Core GFLOP/s: a 1024² matmul on the run's threads and dtype just before its calibration, whatever ran "
-        "beside it (– where not measured): hosts of one CPU name and flags can differ severalfold in it.",
+        f"Data: {budget.train_episodes} train episodes per dataset collected with OGBench's oracles "
+        f"(official: 1000). Evaluation: {budget.eval_episodes} episodes per task × 5 tasks (OGBench: 50), "
+        f"seeds: the `seeds` column (budget default {len(budget.seeds)}; OGBench: 8). Success in %, mean ± "
+        "std over seeds. Core GFLOP/s: a 1024² matmul on the run's threads and dtype just before its "
+        "calibration, whatever ran beside it (– where not measured): hosts of one CPU name and flags can "
+        "differ severalfold in it.",
         "",
-        "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 | task 4 "
-        "| task 5 | overall | s/step | data share | core GFLOP/s | revision |",
+        "| method | dataset | steps × batch | samples | train min | seeds | task 1 | task 2 | task 3 "
+        "| task 4 | task 5 | overall | s/step | data share | core GFLOP/s | revision |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     summary = {}
     for (method, dataset, dims, config), runs in sorted(by.items(), key=order):
-        lines.append(results_row(label(method, dataset, dims, config, runs[0].get("implementation")), dataset, runs))
+        lines.append(
+            results_row(label(method, dataset, dims, config, runs[0].get("implementation")), dataset, runs)
+        )
         overall = [r["final"]["overall"] for r in runs]
         key = f"{method}/{dataset}"
         key = key if key not in summary else f"{key}/goal_dims={list(dims) if dims else 'all'}"
@@ -115,7 +127,11 @@ def make_figures(out: Path, results: list[dict]) -> list[Path]:
 
     matplotlib.use("Agg")
     figures = []
-    diag = [json.loads(Path(r["diagnose"]).read_text()) for r in results if r.get("diagnose") and Path(r["diagnose"]).exists()]
+    diag = [
+        json.loads(Path(r["diagnose"]).read_text())
+        for r in results
+        if r.get("diagnose") and Path(r["diagnose"]).exists()
+    ]
     if diag:
         for d in diag:
             d["label"] = f"NEaR trained on {d['label']}"
@@ -140,14 +156,25 @@ def plot_learning_curves(runs: list[dict], path: Path) -> Path:
         label = f"{r['method']}{r.get('tag', '')} {r['dataset']} s{r['seed']}"
         style = "-o" if r["dataset"] == "play" else "--s"
         steps = [c["step"] for c in r["curve"]]
-        axes[0].plot([s * r["batch_size"] for s in steps], [c["overall"] for c in r["curve"]], style, label=label)
+        axes[0].plot(
+            [s * r["batch_size"] for s in steps], [c["overall"] for c in r["curve"]], style, label=label
+        )
         if r["train_log"]:
             log_steps, log_times = zip(*[(p["step"], p["time"]) for p in r["train_log"]], strict=True)
             wall = (np.interp(steps, log_steps, log_times) - log_times[0]) / 60
             axes[1].plot(wall, [c["overall"] for c in r["curve"]], style, label=label)
             key = "near_loss" if r["method"] == "near" else "loss"
-            axes[2].plot([p["step"] for p in r["train_log"]], [p.get(key, p["loss"]) for p in r["train_log"]], label=f"{label} ({key})")
-    axes[0].set(xlabel="frames seen (steps × frames per step)", ylabel="success (%)", title="success vs samples", xscale="log")
+            axes[2].plot(
+                [p["step"] for p in r["train_log"]],
+                [p.get(key, p["loss"]) for p in r["train_log"]],
+                label=f"{label} ({key})",
+            )
+    axes[0].set(
+        xlabel="frames seen (steps × frames per step)",
+        ylabel="success (%)",
+        title="success vs samples",
+        xscale="log",
+    )
     axes[1].set(xlabel="training wall-clock (min)", ylabel="success (%)", title="success vs time")
     axes[2].set(xlabel="training step", ylabel="training loss", title="loss (NEaR: L_NEaR)", yscale="log")
     for ax in axes:

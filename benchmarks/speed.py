@@ -1,4 +1,4 @@
-"""NEaR speed figures: training step time and samples/s, planning latency per replanning call and per env step.
+"""NEaR's speed: training step time and samples/s, planning latency per replanning call and per env step.
 
     python -m benchmarks.speed                       # default config, batch 256
     python -m benchmarks.speed --batch_size=64 --policy.horizon=12 ...
@@ -32,7 +32,9 @@ def build_policy(overrides: dict, device: str) -> NEaRPolicy:
     cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (5,))}
     policy = NEaRPolicy(cfg).to(device)
     rng = np.random.default_rng(0)
-    policy.memory = StateMemory.from_episodes([rng.normal(size=(1001, 28)).astype(np.float32) for _ in range(20)])
+    policy.memory = StateMemory.from_episodes(
+        [rng.normal(size=(1001, 28)).astype(np.float32) for _ in range(20)]
+    )
     return policy
 
 
@@ -43,9 +45,15 @@ def autocast(device: str, use_amp: bool):
 
 def training_batch(policy: NEaRPolicy, batch_size: int, device: str) -> dict:
     memory = policy.memory
-    valid = torch.nonzero(memory.steps_to_episode_end(torch.arange(len(memory))) >= policy.config.drop_n_last_frames)[:, 0]
+    valid = torch.nonzero(
+        memory.steps_to_episode_end(torch.arange(len(memory))) >= policy.config.drop_n_last_frames
+    )[:, 0]
     index = valid[torch.randint(len(valid), (batch_size,))]
-    return {OBS_STATE: memory.states[index].to(device), ACTION: torch.rand(batch_size, 5, device=device) * 2 - 1, "index": index.to(device)}
+    return {
+        OBS_STATE: memory.states[index].to(device),
+        ACTION: torch.rand(batch_size, 5, device=device) * 2 - 1,
+        "index": index.to(device),
+    }
 
 
 def count_flops(fn) -> float:
@@ -64,8 +72,8 @@ def count_flops(fn) -> float:
                 self.total += flop_registry[func._overloadpacket](*args, **(kwargs or {}), out_val=out)
             return out
 
-    # eager under the counter: compiling the gradient inside a dispatch mode left it running eager for the rest of
-    # the process (a later --profile then timed ~350 eager ops a step instead of the compiled graphs)
+    # eager under the counter: compiling the gradient inside a dispatch mode left it running eager for the
+    # rest of the process (a later --profile then timed ~350 eager ops a step instead of the compiled graphs)
     with torch.compiler.set_stance("force_eager"), Counter() as counter:
         fn()
     return float(counter.total)
@@ -88,7 +96,10 @@ def count_training_flops(policy: NEaRPolicy, batch_size: int, device: str, use_a
 
 def matmul_gflops(a_shape: tuple, b_shape: tuple, dtype: torch.dtype, device: str, reps: int = 10) -> float:
     """Achieved GFLOP/s of one matmul of these shapes, timed alone on this core (per torch thread count)."""
-    a, b = torch.randn(*a_shape, device=device, dtype=dtype), torch.randn(*b_shape, device=device, dtype=dtype)
+    a, b = (
+        torch.randn(*a_shape, device=device, dtype=dtype),
+        torch.randn(*b_shape, device=device, dtype=dtype),
+    )
     a @ b
     if device == "cuda":
         torch.cuda.synchronize()
@@ -132,7 +143,9 @@ def step_times(policy: NEaRPolicy, opt, n: int, batch_size: int, device: str, us
     return times
 
 
-def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False) -> dict:
+def time_training(
+    policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, device: str, use_amp: bool = False
+) -> dict:
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
     policy.train()
     s = float(np.median(step_times(policy, opt, warmup + steps, batch_size, device, use_amp)[warmup:]))
@@ -143,7 +156,9 @@ def time_training(policy: NEaRPolicy, batch_size: int, steps: int, warmup: int, 
     return out
 
 
-def interleaved_training(policy: NEaRPolicy, modes: list[str], batch_size: int, rounds: int, device: str, use_amp: bool) -> dict:
+def interleaved_training(
+    policy: NEaRPolicy, modes: list[str], batch_size: int, rounds: int, device: str, use_amp: bool
+) -> dict:
     """s/step of each ``energy_grad`` mode, timed in alternating blocks of 5 steps in one process, so that a
     neighbour's changing load weighs on every mode alike (after 3 warm-up steps each, which compile)."""
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=3e-4)
@@ -154,10 +169,15 @@ def interleaved_training(policy: NEaRPolicy, modes: list[str], batch_size: int, 
             policy.config.energy_grad = m
             measured = step_times(policy, opt, 5 if block else 3, batch_size, device, use_amp)
             times[m] += measured if block else []
-    return {"interleaved_s_per_step": {m: float(np.median(v)) for m, v in times.items()}, "interleaved_rounds": rounds}
+    return {
+        "interleaved_s_per_step": {m: float(np.median(v)) for m, v in times.items()},
+        "interleaved_rounds": rounds,
+    }
 
 
-def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: str, use_amp: bool, top: int = 15) -> dict:
+def profile_training(
+    policy: NEaRPolicy, batch_size: int, steps: int, device: str, use_amp: bool, top: int = 15
+) -> dict:
     """Where a training step's time goes: torch.profiler's self time per op over ``steps`` steps (after one
     warm-up step), and, for every matmul shape the step runs, its achieved GFLOP/s inside the step against the
     same matmul timed alone (the peak at the step's own shapes)."""
@@ -172,8 +192,15 @@ def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: st
     events = prof.key_averages()
     total = sum(e.self_cpu_time_total for e in events)
     ops = sorted(events, key=lambda e: -e.self_cpu_time_total)[:top]
-    table = [{"op": e.key, "share": e.self_cpu_time_total / total, "calls_per_step": e.count / steps,
-              "ms_per_step": e.self_cpu_time_total / 1e3 / steps} for e in ops]  # fmt: skip
+    table = [
+        {
+            "op": e.key,
+            "share": e.self_cpu_time_total / total,
+            "calls_per_step": e.count / steps,
+            "ms_per_step": e.self_cpu_time_total / 1e3 / steps,
+        }
+        for e in ops
+    ]
     dtype = torch.bfloat16 if use_amp else torch.float32
     shapes = []
     for e in prof.key_averages(group_by_input_shape=True):
@@ -188,16 +215,28 @@ def profile_training(policy: NEaRPolicy, batch_size: int, steps: int, device: st
         flop = 2 * m * k * n * int(np.prod(batch_dims or [1]))
         in_step = flop * e.count / (e.self_cpu_time_total / 1e6) / 1e9
         alone = matmul_gflops(dims[0], (*batch_dims, k, n), dtype, device, reps=50)
-        shapes.append({"op": e.key, "shape": f"{'x'.join(map(str, [*batch_dims, m]))} @ {k}x{n}",
-                       "share": e.self_cpu_time_total / total, "gflops_in_step": in_step, "gflops_alone": alone})  # fmt: skip
+        shapes.append(
+            {
+                "op": e.key,
+                "shape": f"{'x'.join(map(str, [*batch_dims, m]))} @ {k}x{n}",
+                "share": e.self_cpu_time_total / total,
+                "gflops_in_step": in_step,
+                "gflops_alone": alone,
+            }
+        )
     shapes.sort(key=lambda r: -r["share"])
     return {"profile_ops": table, "profile_matmul_shapes": shapes[:top], "profile_steps": steps}
 
 
-def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, use_amp: bool = False) -> dict:
+def time_planning(
+    policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, use_amp: bool = False
+) -> dict:
     policy.eval()
     policy.reset()
-    obs = {OBS_STATE: torch.randn(n_envs, 28, device=device), OBS_GOAL: torch.randn(n_envs, 28, device=device)}
+    obs = {
+        OBS_STATE: torch.randn(n_envs, 28, device=device),
+        OBS_GOAL: torch.randn(n_envs, 28, device=device),
+    }
     plan_times, step_times = [], []
     with torch.inference_mode(), autocast(device, use_amp):
         for _ in range(env_steps):
@@ -211,7 +250,9 @@ def time_planning(policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, 
     cfg = policy.config
     k = cfg.n_action_steps
     # the first plan of an episode is not timed: with a warm start, the later ones refine fewer candidates
-    candidates = cfg.warm_start_goal_offsets if cfg.warm_start_alpha is not None else cfg.planning_goal_indices
+    candidates = (
+        cfg.warm_start_goal_offsets if cfg.warm_start_alpha is not None else cfg.planning_goal_indices
+    )
     per_plan, per_follow = float(np.median(plan_times[1:])), float(np.median(step_times))
     return {
         "plan_ms_per_call": 1000 * per_plan,
@@ -231,34 +272,71 @@ def main():
     p.add_argument("--env_steps", type=int, default=80)
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
-    p.add_argument("--use_amp", action="store_true", help="bf16 autocast (pays off only with native bf16: avx512_bf16/amx)")
-    p.add_argument("--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak")
-    p.add_argument("--interleave", default="", help="comma-separated energy_grad modes (autograd,analytic,compiled) "
-                   "to time against each other in alternating blocks of one process, instead of the plain timing")
-    p.add_argument("--planning_only", action="store_true", help="time only the replanning calls (e.g. of inference "
-                   "settings: --policy.num_inference_refine_steps=1 --policy.warm_start_alpha=0.5)")
-    p.add_argument("--profile", action="store_true", help="also profile the training step: time per op, and each "
-                   "matmul shape's GFLOP/s in the step against the same matmul alone")
-    p.add_argument("--matmul_peak_only", action="store_true", help="time only the 1024² matmul of the dtype (fp32, "
-                   "bf16 with --use_amp): the core's rate now, which the benchmark records with each calibration")
+    p.add_argument(
+        "--use_amp",
+        action="store_true",
+        help="bf16 autocast (pays off only with native bf16: avx512_bf16/amx)",
+    )
+    p.add_argument(
+        "--flops", action="store_true", help="also count the training step's FLOPs against the matmul peak"
+    )
+    p.add_argument(
+        "--interleave",
+        default="",
+        help="comma-separated energy_grad modes (autograd,analytic,compiled) "
+        "to time against each other in alternating blocks of one process, instead of the plain timing",
+    )
+    p.add_argument(
+        "--planning_only",
+        action="store_true",
+        help="time only the replanning calls (e.g. of inference "
+        "settings: --policy.num_inference_refine_steps=1 --policy.warm_start_alpha=0.5)",
+    )
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="also profile the training step: time per op, and each "
+        "matmul shape's GFLOP/s in the step against the same matmul alone",
+    )
+    p.add_argument(
+        "--matmul_peak_only",
+        action="store_true",
+        help="time only the 1024² matmul of the dtype (fp32, "
+        "bf16 with --use_amp): the core's rate now, which the benchmark records with each calibration",
+    )
     args, rest = p.parse_known_args()
     overrides = {}
     for item in rest:  # --policy.<field>=<json value>
         key, _, value = item.removeprefix("--policy.").partition("=")
-        overrides[key] = json.loads(value) if value[:1] in "[{0123456789-" or value in ("true", "false") else value
+        overrides[key] = (
+            json.loads(value) if value[:1] in "[{0123456789-" or value in ("true", "false") else value
+        )
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.matmul_peak_only:
         dtype = torch.bfloat16 if args.use_amp else torch.float32
         peak = matmul_peak_gflops(args.device, dtype, reps=20)
-        print(json.dumps({"matmul_peak_gflops": peak, "dtype": str(dtype), "torch_threads": torch.get_num_threads()}))
+        print(
+            json.dumps(
+                {"matmul_peak_gflops": peak, "dtype": str(dtype), "torch_threads": torch.get_num_threads()}
+            )
+        )
         return
     torch.manual_seed(0)
     policy = build_policy(overrides, args.device)
-    result = {"device": args.device, "torch_threads": torch.get_num_threads(), "use_amp": args.use_amp, "overrides": overrides}
+    result = {
+        "device": args.device,
+        "torch_threads": torch.get_num_threads(),
+        "use_amp": args.use_amp,
+        "overrides": overrides,
+    }
     if args.interleave:
         rounds = max(args.steps // 5, 1)
-        result.update(interleaved_training(policy, args.interleave.split(","), args.batch_size, rounds, args.device, args.use_amp))
+        result.update(
+            interleaved_training(
+                policy, args.interleave.split(","), args.batch_size, rounds, args.device, args.use_amp
+            )
+        )
         print(json.dumps(result, indent=1))
         return
     if args.planning_only:
@@ -271,8 +349,12 @@ def main():
         flops = count_training_flops(policy, args.batch_size, args.device, args.use_amp)
         peak = matmul_peak_gflops(args.device, torch.bfloat16 if args.use_amp else torch.float32)
         achieved = flops / result["train_s_per_step"] / 1e9
-        result.update(train_gflop_per_step=flops / 1e9, train_gflops_achieved=achieved, matmul_peak_gflops=peak,
-                      fraction_of_peak=achieved / peak)  # fmt: skip
+        result.update(
+            train_gflop_per_step=flops / 1e9,
+            train_gflops_achieved=achieved,
+            matmul_peak_gflops=peak,
+            fraction_of_peak=achieved / peak,
+        )
     if args.profile:
         result.update(profile_training(policy, args.batch_size, args.steps, args.device, args.use_amp))
     print(json.dumps(result, indent=1))

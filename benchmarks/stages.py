@@ -33,10 +33,19 @@ STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "res
 # The smoke budget's tiny NEaR model flags do not apply to the baselines.
 BASELINE_SKIPS_EXTRA = {"gcbc", "gciql"}
 # The policy-config fields that change what a run learns or how it plans (its size, its optimizer, NEaR's T in
-# training and planning, its replanning interval), recorded with each result so that the report keeps runs of one
-# name but different configs (say, before and after a config changed) in rows of their own. Scalars only.
-RECIPE_FIELDS = ("n_layers", "dim_model", "n_heads", "dim_feedforward", "optimizer_lr", "num_train_refine_steps",
-                 "num_inference_refine_steps", "n_action_steps", "alpha")
+# training and planning, its replanning interval), recorded with each result so that the report keeps runs of
+# one name but different configs (say, before and after a config changed) in rows of their own. Scalars only.
+RECIPE_FIELDS = (
+    "n_layers",
+    "dim_model",
+    "n_heads",
+    "dim_feedforward",
+    "optimizer_lr",
+    "num_train_refine_steps",
+    "num_inference_refine_steps",
+    "n_action_steps",
+    "alpha",
+)
 
 
 def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, Path]:
@@ -52,24 +61,37 @@ def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, 
         return repo_id, root
     log = data_dir / "logs" / f"{env_stem}-{dataset_type}-{tag}.log"
     npz = official if tag == "official" else data_dir / "npz" / f"{env_stem}-{dataset_type}-{tag}.npz"
-    convert = [str(BIN / "lerobot-near-convert"), f"--npz_path={npz}", f"--env={env_id(name)}",
-               f"--repo_id={repo_id}", f"--root={root}", "--overwrite=true"]  # fmt: skip
+    convert = [
+        str(BIN / "lerobot-near-convert"),
+        f"--npz_path={npz}",
+        f"--env={env_id(name)}",
+        f"--repo_id={repo_id}",
+        f"--root={root}",
+        "--overwrite=true",
+    ]
     if tag == "official" or (npz.exists() and npz.with_name(npz.stem + "-val.npz").exists()):
         cmd = convert
     else:
         cmd = [
-            str(BIN / "lerobot-near-collect"), f"--env={env_stem}", f"--dataset_type={dataset_type}",
-            f"--num_episodes={budget.train_episodes}", f"--num_val_episodes={budget.val_episodes}",
-            f"--episode_length={budget.episode_length}", f"--save_path={npz}", "--overwrite=true",
-            "--convert=true", f"--repo_id={repo_id}", f"--root={root}",
-        ]  # fmt: skip
+            str(BIN / "lerobot-near-collect"),
+            f"--env={env_stem}",
+            f"--dataset_type={dataset_type}",
+            f"--num_episodes={budget.train_episodes}",
+            f"--num_val_episodes={budget.val_episodes}",
+            f"--episode_length={budget.episode_length}",
+            f"--save_path={npz}",
+            "--overwrite=true",
+            "--convert=true",
+            f"--repo_id={repo_id}",
+            f"--root={root}",
+        ]
     run(cmd, log, env)
     return repo_id, root
 
 
 def save_frequency(steps: int, checkpoints: int) -> int:
-    """LeRobot saves every ``save_freq`` steps and at the last one; rounding up makes the last periodic save the
-    final step itself, so a run leaves ``checkpoints`` checkpoints, not an extra near-duplicate just before the end."""
+    """LeRobot saves every ``save_freq`` steps and at the last one; rounding up makes the last periodic save
+    the final step itself: a run leaves ``checkpoints`` checkpoints, no near-duplicate just before the end."""
     return max(-(-steps // checkpoints), 1)
 
 
@@ -93,21 +115,33 @@ class Run(CalibratedRun):
     def outputs(self, stage: str) -> list[Path]:
         """What ``--rerun=<stage>`` deletes (the result always goes with it: it is built from the others)."""
         d = self.run_dir
-        paths = {"calibrate": [d / "calibration.json"], "train": [d / "train.json", d / "train"],
-                 "evaluate": [d / "eval"], "diagnose": [d / "diagnose"], "held_out": [d / "held_out"],
-                 "result": []}[stage]  # fmt: skip
+        paths = {
+            "calibrate": [d / "calibration.json"],
+            "train": [d / "train.json", d / "train"],
+            "evaluate": [d / "eval"],
+            "diagnose": [d / "diagnose"],
+            "held_out": [d / "held_out"],
+            "result": [],
+        }[stage]
         return [*paths, d / "result.json"]
 
     def train_command(self, steps: int, train_dir: Path, log_freq: int, save_freq: int) -> list[str]:
         repo_id, root = self.data
         cfg = ROOT / "configs" / f"{config_name(self.method, self.dataset)}.json"
         cmd = [
-            str(BIN / "lerobot-train"), f"--config_path={cfg}", f"--dataset.repo_id={repo_id}",
-            f"--dataset.root={root}", f"--policy.device={self.options.device}", f"--steps={steps}",
-            f"--batch_size={self.budget.batch_size[self.method]}", f"--save_freq={save_freq}",
-            f"--log_freq={log_freq}", f"--seed={1000 + self.seed}", f"--output_dir={train_dir}",
+            str(BIN / "lerobot-train"),
+            f"--config_path={cfg}",
+            f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={root}",
+            f"--policy.device={self.options.device}",
+            f"--steps={steps}",
+            f"--batch_size={self.budget.batch_size[self.method]}",
+            f"--save_freq={save_freq}",
+            f"--log_freq={log_freq}",
+            f"--seed={1000 + self.seed}",
+            f"--output_dir={train_dir}",
             f"--policy.use_amp={str(self.options.use_amp).lower()}",
-        ]  # fmt: skip
+        ]
         if self.method not in BASELINE_SKIPS_EXTRA:
             cmd += self.budget.extra_train_args
         if warmup := self.refine_warmup_steps(steps):
@@ -117,14 +151,19 @@ class Run(CalibratedRun):
         return cmd + list(self.options.train_args)
 
     def refine_warmup_steps(self, steps: int) -> int:
-        """NEaR's T = 1 steps for the budget's ``refine_warmup_fraction`` of a run of ``steps`` (0: none). A fraction, not a
-        count, so the calibration's probes train the run's own mix of T = 1 and T = 2 steps and their rate is the
-        run's; a resume keeps the count its first start saved in the policy config."""
+        """NEaR's T = 1 steps for the budget's ``refine_warmup_fraction`` of a run of ``steps`` (0: none). A
+        fraction, not a count, so the calibration's probes train the run's own mix of T = 1 and T = 2 steps
+        and their rate is the run's; a resume keeps the count its first start saved in the policy config."""
         fraction = self.budget.refine_warmup_fraction
         return int(fraction * steps) if self.method == "near" and fraction else 0
 
     def _resume_command(self, train_config: Path, steps: int) -> list[str]:
-        return [str(BIN / "lerobot-train"), f"--config_path={train_config}", "--resume=true", f"--steps={steps}"]
+        return [
+            str(BIN / "lerobot-train"),
+            f"--config_path={train_config}",
+            "--resume=true",
+            f"--steps={steps}",
+        ]
 
     # --- stages ---------------------------------------------------------------------------------------------
     def train(self, steps: int) -> dict:
@@ -141,7 +180,8 @@ class Run(CalibratedRun):
             if interrupted:  # it ended when its log was last written
                 log_path = Path(interrupted["log"])
                 interrupted["end"] = log_path.stat().st_mtime if log_path.exists() else interrupted["start"]
-            steps = attempts[-1].get("steps", steps) if attempts else steps  # a corrected count stays corrected
+            # a corrected count stays corrected
+            steps = attempts[-1].get("steps", steps) if attempts else steps
             cmd = self._resume_command(last_saved, steps)
             log = self.run_dir / f"train.resume{len(attempts)}.log"
             resumed_from = max(checkpoints(train_dir))
@@ -149,9 +189,19 @@ class Run(CalibratedRun):
             if train_dir.exists():
                 shutil.rmtree(train_dir)
             attempts, resumed_from = [], 0
-            cmd = self.train_command(steps, train_dir, log_freq, save_frequency(steps, self.budget.checkpoints))
+            cmd = self.train_command(
+                steps, train_dir, log_freq, save_frequency(steps, self.budget.checkpoints)
+            )
         while True:
-            attempts.append({"start": time.time(), "log": str(log), "resumed_from": resumed_from, "steps": steps, "end": None})
+            attempts.append(
+                {
+                    "start": time.time(),
+                    "log": str(log),
+                    "resumed_from": resumed_from,
+                    "steps": steps,
+                    "end": None,
+                }
+            )
             write_text_atomic(attempts_path, json.dumps(attempts))
             watch = self._step_rate_check(attempts, log_freq) if self.budget.train_seconds else None
             corrected = run(cmd, log, self.env, watch)
@@ -159,23 +209,33 @@ class Run(CalibratedRun):
             write_text_atomic(attempts_path, json.dumps(attempts))
             if corrected is None:
                 break
-            if corrected == max(checkpoints(train_dir)):  # the budget is spent at this checkpoint: the run ends here
+            if corrected == max(checkpoints(train_dir)):
+                # the budget is spent at this checkpoint: the run ends here
                 steps = corrected
                 break
-            # stopped just after a checkpoint, whose step count did not fit the budget: resume it with one that does
+            # stopped after a checkpoint: its step count did not fit the budget, resume it with one that does
             steps, resumed_from = corrected, max(checkpoints(train_dir))
             cmd = self._resume_command(last_saved, steps)
             log = self.run_dir / f"train.resume{len(attempts)}.log"
         record = {
-            "steps": steps, "log_freq": log_freq, "wall_s": sum(a["end"] - a["start"] for a in attempts),
-            # the largest child so far: the training process, unless an earlier run of this invocation was larger
+            "steps": steps,
+            "log_freq": log_freq,
+            "wall_s": sum(a["end"] - a["start"] for a in attempts),
+            # the largest child yet: the training process, unless an earlier run of this invocation was larger
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
-            # an attempt's log lines: every log_freq steps after the checkpoint it resumed from, up to the one the
-            # next attempt resumed from (an attempt stopped for its step count, or killed, trained a little past it)
-            "log": [p for a, until in zip(attempts, [b["resumed_from"] for b in attempts[1:]] + [steps], strict=True)
-                    for p in parse_train_log(Path(a["log"]), log_freq, a["resumed_from"]) if p["step"] <= until],
-            "resumed": len(attempts) - 1, "attempts": attempts,
-        }  # fmt: skip
+            # an attempt's log lines: every log_freq steps after the checkpoint it resumed from, up to the one
+            # the next one resumed from (one stopped for its step count, or killed, trained a little past it)
+            "log": [
+                p
+                for a, until in zip(
+                    attempts, [b["resumed_from"] for b in attempts[1:]] + [steps], strict=True
+                )
+                for p in parse_train_log(Path(a["log"]), log_freq, a["resumed_from"])
+                if p["step"] <= until
+            ],
+            "resumed": len(attempts) - 1,
+            "attempts": attempts,
+        }
         write_text_atomic(path, json.dumps(record))
         return record
 
@@ -186,8 +246,15 @@ class Run(CalibratedRun):
             episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
             if not episodes:  # a budget without a curve evaluates its final checkpoint only
                 continue
-            res = evaluate(ckpt, self.run_dir / "eval" / f"step_{step}", episodes, self.options.device, self.env,
-                           task=env_id(self.dataset), batch_size=self.options.eval_batch_size)
+            res = evaluate(
+                ckpt,
+                self.run_dir / "eval" / f"step_{step}",
+                episodes,
+                self.options.device,
+                self.env,
+                task=env_id(self.dataset),
+                batch_size=self.options.eval_batch_size,
+            )
             curve.append({"step": step, "episodes_per_task": episodes, **res})
         return curve
 
@@ -197,11 +264,14 @@ class Run(CalibratedRun):
         out = self.run_dir / "diagnose"
         if not (out / "episodes.json").exists():
             cmd = [
-                str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}",
-                f"--n_episodes={self.budget.diagnose_episodes}", f"--output_dir={out}", f"--label={self.dataset}",
+                str(BIN / "lerobot-near-diagnose"),
+                f"--policy_path={self.last_checkpoint}",
+                f"--n_episodes={self.budget.diagnose_episodes}",
+                f"--output_dir={out}",
+                f"--label={self.dataset}",
                 f"--task={env_id(self.dataset)}",
                 f"--device={self.options.device}",
-            ]  # fmt: skip
+            ]
             run(cmd, self.run_dir / "diagnose.log", self.env)
         return str(out / "episodes.json")
 
@@ -214,9 +284,13 @@ class Run(CalibratedRun):
         out = self.run_dir / "held_out"
         if not (out / "held_out.json").exists():
             cmd = [
-                str(BIN / "lerobot-near-diagnose"), f"--policy_path={self.last_checkpoint}", "--n_episodes=0",
-                f"--val_dataset_root={val_root}", f"--output_dir={out}", f"--device={self.options.device}",
-            ]  # fmt: skip
+                str(BIN / "lerobot-near-diagnose"),
+                f"--policy_path={self.last_checkpoint}",
+                "--n_episodes=0",
+                f"--val_dataset_root={val_root}",
+                f"--output_dir={out}",
+                f"--device={self.options.device}",
+            ]
             run(cmd, self.run_dir / "held_out.log", self.env)
         return json.loads((out / "held_out.json").read_text())
 
@@ -229,7 +303,7 @@ class Run(CalibratedRun):
         train = self.train(calibration["steps"] if calibration else self.budget.steps[self.method])
         steps, log_points = train["steps"], train["log"]
         curve = self.evaluate(steps)
-        # what the run trained with, as LeRobot saved it (a --train_args=--batch_size=N overrides the budget's)
+        # what the run trained with, as LeRobot saved it (--train_args=--batch_size=N overrides the budget's)
         policy_cfg = json.loads((self.last_checkpoint / "config.json").read_text())
         loader_batch = json.loads((self.last_checkpoint / "train_config.json").read_text())["batch_size"]
         samples_per_step = loader_batch * policy_cfg.get("batch_multiplier", 1)
@@ -237,22 +311,40 @@ class Run(CalibratedRun):
         if log_points:
             step_s = np.array([p["updt_s"] + p["data_s"] for p in log_points[1:] or log_points])
             data_s = np.array([p["data_s"] for p in log_points[1:] or log_points])
-            speed = {"s_per_step": float(np.median(step_s)),
-                     "samples_per_s": samples_per_step / float(np.median(step_s)),
-                     "data_loading_share": float(np.sum(data_s) / np.sum(step_s))}  # fmt: skip
+            speed = {
+                "s_per_step": float(np.median(step_s)),
+                "samples_per_s": samples_per_step / float(np.median(step_s)),
+                "data_loading_share": float(np.sum(data_s) / np.sum(step_s)),
+            }
         opts = self.options
         result = {
-            "method": self.method, "dataset": self.dataset, "seed": self.seed, "goal_dims": policy_cfg.get("goal_dims"),
-            "steps": steps, "batch_size": samples_per_step,
-            "loader_batch_size": loader_batch, "final": curve[-1] if curve else None,
-            "curve": curve, "train_log": log_points, "speed": speed, "train_wall_s": train["wall_s"],
+            "method": self.method,
+            "dataset": self.dataset,
+            "seed": self.seed,
+            "goal_dims": policy_cfg.get("goal_dims"),
+            "steps": steps,
+            "batch_size": samples_per_step,
+            "loader_batch_size": loader_batch,
+            "final": curve[-1] if curve else None,
+            "curve": curve,
+            "train_log": log_points,
+            "speed": speed,
+            "train_wall_s": train["wall_s"],
             "resumed": train.get("resumed", 0),
-            "train_peak_rss_mb": train["peak_rss_mb"], "diagnose": self.diagnose(), "held_out": self.held_out(),
-            "calibration": calibration, "use_amp": opts.use_amp, "threads": opts.threads or None,
-            "machine": machine_info(), "revision": git_revision(), "budget": opts.budget_name, "tag": opts.tag,
-            "train_args": list(opts.train_args), "eval_batch_size": opts.eval_batch_size,
+            "train_peak_rss_mb": train["peak_rss_mb"],
+            "diagnose": self.diagnose(),
+            "held_out": self.held_out(),
+            "calibration": calibration,
+            "use_amp": opts.use_amp,
+            "threads": opts.threads or None,
+            "machine": machine_info(),
+            "revision": git_revision(),
+            "budget": opts.budget_name,
+            "tag": opts.tag,
+            "train_args": list(opts.train_args),
+            "eval_batch_size": opts.eval_batch_size,
             "refine_warmup_fraction": self.budget.refine_warmup_fraction or None,
             "policy_recipe": {k: policy_cfg[k] for k in RECIPE_FIELDS if k in policy_cfg},
-        }  # fmt: skip
+        }
         write_text_atomic(path, json.dumps(result))
         return result

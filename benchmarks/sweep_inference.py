@@ -25,7 +25,9 @@ from lerobot_near.core.atomic import write_text_atomic
 def parse_setting(text: str) -> tuple[str, tuple[str, ...]]:
     label, sep, flags = text.partition(":")
     if not sep or not label.strip():
-        raise ValueError(f"A setting is 'label:--flag=value ...', got {text!r} (e.g. 'K=8:--policy.n_action_steps=8').")
+        raise ValueError(
+            f"A setting is 'label:--flag=value ...', got {text!r} (e.g. 'K=8:--policy.n_action_steps=8')."
+        )
     bad = [f for f in flags.split() if not f.startswith("--")]
     if bad:
         raise ValueError(f"Setting {label!r}: {bad} are not lerobot-eval flags (they start with --).")
@@ -49,13 +51,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--n_episodes", type=int, default=10, help="per task")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", default="benchmarks/results/sweep")
-    p.add_argument("--env_task", default=None, help="OGBench task; default: the checkpoint's train_config.json env.task")
+    p.add_argument(
+        "--env_task", default=None, help="OGBench task; default: the checkpoint's train_config.json env.task"
+    )
     p.add_argument("--eval_batch_size", type=int, default=1, help="envs lerobot-eval steps together")
     args = p.parse_args(argv)
     settings = [parse_setting(s) for s in args.settings]
     missing = [c for c in args.policy_paths if not (Path(c) / "config.json").exists()]
     if missing:
-        raise FileNotFoundError(f"No checkpoint (config.json) in {missing}: pass …/checkpoints/<step>/pretrained_model folders.")
+        raise FileNotFoundError(
+            f"No checkpoint (config.json) in {missing}: pass …/checkpoints/<step>/pretrained_model folders."
+        )
     out = Path(args.out)
     env = subprocess_env()
     rows = []
@@ -63,19 +69,32 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for label, flags in settings:
             name = f"ckpt{i}_" + "".join(c if c.isalnum() else "_" for c in label)
             task = args.env_task or trained_env_task(Path(ckpt))
-            res = evaluate(Path(ckpt), out / name, args.n_episodes, args.device, env, flags, task, args.eval_batch_size)
-            rows.append({"policy_path": ckpt, "setting": label, "flags": list(flags), "episodes_per_task": args.n_episodes,
-                         "env_task": task, **res})  # fmt: skip
+            res = evaluate(
+                Path(ckpt), out / name, args.n_episodes, args.device, env, flags, task, args.eval_batch_size
+            )
+            rows.append(
+                {
+                    "policy_path": ckpt,
+                    "setting": label,
+                    "flags": list(flags),
+                    "episodes_per_task": args.n_episodes,
+                    "env_task": task,
+                    **res,
+                }
+            )
             print(f"{ckpt} {label}: {res['overall']:.0f} %", flush=True)
     lines = [
-        f"Inference sweep, {args.n_episodes} episodes per task × 5 tasks, success in %.", "",
+        f"Inference sweep, {args.n_episodes} episodes per task × 5 tasks, success in %.",
+        "",
         "| checkpoint | setting | flags | task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
         "|---|---|---|---|---|---|---|---|---|",
-    ]  # fmt: skip
+    ]
     for r in rows:
         tasks = " | ".join(f"{r['per_task'][str(t)]:.0f}" for t in range(1, 6))
         flags = " ".join(r["flags"]) or "(checkpoint's config)"
-        lines.append(f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** |")
+        lines.append(
+            f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** |"
+        )
     write_text_atomic(out / "sweep.md", "\n".join(lines) + "\n")
     write_text_atomic(out / "sweep.json", json.dumps(rows, indent=1))
     print("\n".join(lines))

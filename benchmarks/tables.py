@@ -1,6 +1,6 @@
-"""The report's tables as Markdown: the cells (success over seeds, samples, minutes, the core's rate), the rows of
-the main and held-out tables, OGBench's suite table and the published references. ``benchmarks/report.py``
-gathers the result files into the groups these render."""
+"""The report's tables as Markdown: the cells (success over seeds, samples, minutes, the core's rate), the
+rows of the main and held-out tables, OGBench's suite table and the published references.
+``benchmarks/report.py`` gathers the result files into the groups these render."""
 
 from __future__ import annotations
 
@@ -74,7 +74,8 @@ def training_minutes(result: dict) -> float | None:
     """Training wall-clock from LeRobot's log timestamps, extrapolated over the steps before the first line
     (without a log, e.g. OGBench's own runs, or for a resumed run, the recorded training time)."""
     log = result.get("train_log") or []
-    if result.get("resumed") or len(log) < 2 or log[-1]["step"] == log[0]["step"]:  # resumed: the attempts' sum
+    if result.get("resumed") or len(log) < 2 or log[-1]["step"] == log[0]["step"]:
+        # resumed: the attempts' sum
         return result["train_wall_s"] / 60 if result.get("train_wall_s") else None
     per_step = (log[-1]["time"] - log[0]["time"]) / (log[-1]["step"] - log[0]["step"])
     return per_step * result["steps"] / 60
@@ -85,7 +86,9 @@ def results_row(label: str, dataset: str, runs: list[dict]) -> str:
     tasks = [mean_std([r["final"]["per_task"][str(t)] for r in runs]) for t in range(1, 6)]
     overall = mean_std([r["final"]["overall"] for r in runs])
     sps = [r["speed"].get("s_per_step") for r in runs if r["speed"]]
-    share = [r["speed"]["data_loading_share"] for r in runs if r["speed"].get("data_loading_share") is not None]
+    share = [
+        r["speed"]["data_loading_share"] for r in runs if r["speed"].get("data_loading_share") is not None
+    ]
     share_text = f"{100 * np.mean(share):.1f} %" if share else "–"
     speed = f"{np.mean(sps):.2f} | {share_text}" if sps else "– | –"
     steps = sorted({r["steps"] for r in runs})
@@ -108,9 +111,9 @@ def held_out_table(rows: list[tuple[str, str, list[dict]]]) -> list[str]:
     groups = ("effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims")
     lines = [
         "",
-        "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for a "
-        "target j env steps ahead, the planner's first free token (one stride ahead, planned from noise) and, "
-        "with coarse-to-fine planning, the coarse plan's waypoint on the objects.",
+        "Held-out errors on the val split, R² (1 = perfect), mean over seeds: the inverse model's action for "
+        "a target j env steps ahead, the planner's first free token (one stride ahead, planned from noise) "
+        "and, with coarse-to-fine planning, the coarse plan's waypoint on the objects.",
         "",
         f"| method | dataset | inverse model j = 1 | inverse model j = {j_max} | plan: effector xyz "
         "| plan: gripper | plan: cube xyz | plan: objects | plan: all varying dims | waypoint: objects |",
@@ -148,7 +151,7 @@ def recipe(result: dict) -> tuple:
 
 
 def machine_label(result: dict) -> str:
-    """'Xeon AMX', 'EPYC avx512_bf16', 'EPYC avx2': the CPU family and the best matmul path its flags allow."""
+    """'Xeon AMX', 'EPYC avx512_bf16', 'EPYC avx2': the CPU family and the best matmul path its flags give."""
     machine = result.get("machine") or {}
     model, flags = machine.get("cpu_model", ""), set(machine.get("cpu_flags", []))
     family = next((f for f in ("Xeon", "EPYC") if f in model), model.split(" ")[0] or "unknown CPU")
@@ -158,9 +161,9 @@ def machine_label(result: dict) -> str:
 
 
 def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
-    """NEaR (one row per recipe: the shipped config and each variant, its seeds pooled across tags and machines)
-    and GCIQL (the shipped config) on the suite datasets, beside OGBench's GCIQL and the strongest published
-    number. Each cell names its seeds' machines and how many episodes per task each was evaluated on."""
+    """NEaR (one row per recipe: the shipped config and each variant, its seeds pooled across tags and
+    machines) and GCIQL (the shipped config) on the suite datasets, beside OGBench's GCIQL and the strongest
+    published number. Each cell names its seeds' machines and the episodes per task each was evaluated on."""
 
     def cell(runs: list[dict]) -> str:
         if not runs:
@@ -195,17 +198,20 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         for key, runs in sorted(recipes.items(), key=lambda kv: (kv[0][1] != (), kv[0][1], -(kv[0][2] or 0))):
             tags = {r.get("tag", "") for r in runs}
             best = f"{ref['best']} ({ref['best_method']})"
-            rows.append(f"| {name} | {label(key, tags)} | {cell(runs)} | {gciql} | {ref['gciql_ogbench']} | {best} |")
+            rows.append(
+                f"| {name} | {label(key, tags)} | {cell(runs)} | {gciql} | {ref['gciql_ogbench']} | {best} |"
+            )
     if not rows:
         return []
     return [
         "",
-        "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a GPU, "
-        "8 seeds; OGBench's paper, arXiv:2410.20092, Table 2). A recipe's seeds are pooled across machines (each "
-        "seed's success and CPU in brackets: one hour holds as many steps as the machine fits, so read them "
-        "beside the runs' step counts):",
+        "OGBench's suite (5 tasks × the final checkpoint's episodes; OGBench's rows: 1M steps × 1024 on a "
+        "GPU, 8 seeds; OGBench's paper, arXiv:2410.20092, Table 2). A recipe's seeds are pooled across "
+        "machines (each seed's success and CPU in brackets: one hour holds as many steps as the machine "
+        "fits, so read them beside the runs' step counts):",
         "",
-        "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) | strongest known |",
+        "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) "
+        "| strongest known |",
         "|---|---|---|---|---|---|",
         *rows,
     ]

@@ -17,8 +17,9 @@ from benchmarks.options import RunOptions
 from lerobot_near import hardware
 
 LINE = (
-    "INFO 2026-12-13 10:32:19 ot_train.py:641 step:1K smpl:320 ep:2 epch:0.40 loss:1.182 grdn:2.667 lr:2.1e-04 "
-    "updt_s:0.587 data_s:0.006 smp/s:54 near_loss:0.732 action_loss:0.450 energy_drop:170.670 energy:208.243"
+    "INFO 2026-12-13 10:32:19 ot_train.py:641 step:1K smpl:320 ep:2 epch:0.40 loss:1.182 grdn:2.667 "
+    "lr:2.1e-04 updt_s:0.587 data_s:0.006 smp/s:54 near_loss:0.732 action_loss:0.450 energy_drop:170.670 "
+    "energy:208.243"
 )
 
 
@@ -34,8 +35,15 @@ def test_parse_lerobot_train_log(tmp_path):
 
 
 def _held_out(id_r2: float, plan_r2: float) -> dict:
-    return {"inverse_dynamics_r2_mean": {"1": id_r2, "8": id_r2 - 0.2},
-            "plan_next_token_r2": {"effector_xyz": plan_r2, "gripper": 0.5, "cube_xyz": 0.9, "all_varying_dims": 0.7}}  # fmt: skip
+    return {
+        "inverse_dynamics_r2_mean": {"1": id_r2, "8": id_r2 - 0.2},
+        "plan_next_token_r2": {
+            "effector_xyz": plan_r2,
+            "gripper": 0.5,
+            "cube_xyz": 0.9,
+            "all_varying_dims": 0.7,
+        },
+    }
 
 
 NUMBER = re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)([KMB]?)(?![\w.])")
@@ -78,15 +86,38 @@ def _close(cell: str, *expected: float, abs: float = 0.5) -> None:
     assert _numbers(cell) == pytest.approx(list(expected), abs=abs), cell
 
 
-def _fake_run(out: Path, method: str, dataset: str, seed: int, per_task: list[float], goal_dims=None, tag="", held_out=None,
-              episodes_per_task=None, **extra):
-    final = {"step": 10, "per_task": {str(i + 1): v for i, v in enumerate(per_task)}, "overall": sum(per_task) / 5}
+def _fake_run(
+    out: Path,
+    method: str,
+    dataset: str,
+    seed: int,
+    per_task: list[float],
+    goal_dims=None,
+    tag="",
+    held_out=None,
+    episodes_per_task=None,
+    **extra,
+):
+    final = {
+        "step": 10,
+        "per_task": {str(i + 1): v for i, v in enumerate(per_task)},
+        "overall": sum(per_task) / 5,
+    }
     if episodes_per_task:
         final["episodes_per_task"] = episodes_per_task
     result = {
-        "method": method, "dataset": dataset, "seed": seed, "goal_dims": goal_dims, "steps": 10, "batch_size": 4, "final": final,
-        "curve": [final], "train_log": [], "speed": {"s_per_step": 0.5, "data_loading_share": 0.02}, "diagnose": None,
-    }  # fmt: skip
+        "method": method,
+        "dataset": dataset,
+        "seed": seed,
+        "goal_dims": goal_dims,
+        "steps": 10,
+        "batch_size": 4,
+        "final": final,
+        "curve": [final],
+        "train_log": [],
+        "speed": {"s_per_step": 0.5, "data_loading_share": 0.02},
+        "diagnose": None,
+    }
     if held_out:
         result["held_out"] = held_out
     result["tag"], result["revision"] = tag, "0123456789abcdef"
@@ -149,20 +180,29 @@ def test_report_aggregates_seeds_beside_the_references(tmp_path):
     all_dims = summary["near/play"]
     assert all_dims["n_seeds"] == 2 and abs(all_dims["overall_mean"] - 56) < 1e-9
     # the methods' own configs in one figure, recipe variants (--tag) in their own
-    assert {p.name for p in tmp_path.glob("learning_curve*.png")} == {"learning_curve.png", "learning_curve_variants.png"}
+    assert {p.name for p in tmp_path.glob("learning_curve*.png")} == {
+        "learning_curve.png",
+        "learning_curve_variants.png",
+    }
 
 
 def test_runs_with_a_tag_get_their_own_row_and_name_their_revision(tmp_path):
     _fake_run(tmp_path, "near", "noisy", 0, [50] * 5, goal_dims=[19, 20, 21])
     _fake_run(tmp_path, "near", "noisy", 0, [90] * 5, goal_dims=[19, 20, 21], tag="-fp32")
-    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["near-fp32_noisy_seed0.json", "near_noisy_seed0.json"]
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [
+        "near-fp32_noisy_seed0.json",
+        "near_noisy_seed0.json",
+    ]
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
-    rows = [r for r in _table((tmp_path / "results.md").read_text(), "overall") if r["method"].startswith("near")]
+    rows = [
+        r for r in _table((tmp_path / "results.md").read_text(), "overall") if r["method"].startswith("near")
+    ]
     assert sorted(_numbers(r["overall"]) for r in rows) == [[50], [90]]
     assert [r["revision"] for r in rows] == ["01234567"] * 2
     # OGBench's own JAX run (benchmarks/parity/ogbench_reference_run.py): its row names the implementation and
     # takes the recorded training time, since there is no LeRobot log
-    _fake_run(tmp_path, "gciql", "noisy", 0, [20] * 5, tag="-ogbench-jax", implementation="OGBench JAX", train_wall_s=3540.0)
+    jax = {"tag": "-ogbench-jax", "implementation": "OGBench JAX", "train_wall_s": 3540.0}
+    _fake_run(tmp_path, "gciql", "noisy", 0, [20] * 5, **jax)
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
     jax = _row(_table((tmp_path / "results.md").read_text(), "overall"), "gciql-ogbench-jax (OGBench JAX)")
     _close(jax["steps × batch"], 10, 4)
@@ -179,7 +219,8 @@ def test_runs_of_one_name_with_different_configs_get_a_row_each_that_names_its_c
     _fake_run(tmp_path, "near", "play", 0, [0] * 5)  # recorded before policy_recipe existed
     _fake_run(tmp_path, "near", "play", 1, [80] * 5, policy_recipe=two_layers, loader_batch_size=32)
     _fake_run(tmp_path, "near", "play", 2, [100] * 5, policy_recipe=two_layers, loader_batch_size=32)
-    _fake_run(tmp_path, "near", "play", 3, [40] * 5, policy_recipe={**two_layers, "n_layers": 4}, loader_batch_size=32)
+    four_layers = {**two_layers, "n_layers": 4}
+    _fake_run(tmp_path, "near", "play", 3, [40] * 5, policy_recipe=four_layers, loader_batch_size=32)
     _fake_run(tmp_path, "near", "noisy", 0, [60] * 5, policy_recipe=two_layers, loader_batch_size=64)
     report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
     rows = _table((tmp_path / "results.md").read_text(), "overall")
@@ -195,33 +236,40 @@ def test_runs_of_one_name_with_different_configs_get_a_row_each_that_names_its_c
 
 
 def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(tmp_path):
-    amx = {"cpu_model": "Intel(R) Xeon(R) Processor", "cpu_flags": ["avx2", "avx512f", "avx512_bf16", "amx_bf16"]}
+    amx = {
+        "cpu_model": "Intel(R) Xeon(R) Processor",
+        "cpu_flags": ["avx2", "avx512f", "avx512_bf16", "amx_bf16"],
+    }
     avx2 = {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "fma"]}
     hour, quarter = {"train_seconds": 3600.0}, {"train_seconds": 900.0}
-    _fake_run(tmp_path, "near", "cube-double-play", 0, [70, 0, 0, 0, 0], train_wall_s=3600.0, machine=amx,
-              calibration=hour, episodes_per_task=50)
-    # the same recipe on another machine, under its own tag and with a speed-only flag: a second seed of the row
-    _fake_run(tmp_path, "near", "cube-double-play", 1, [60, 0, 0, 0, 0], tag="-epyc", train_wall_s=3600.0, machine=avx2,
-              train_args=["--policy.energy_grad=compiled"], calibration=hour, episodes_per_task=10)
+
+    def cube_double(method: str, seed: int, per_task: list[float], **extra):
+        extra = {"train_wall_s": 3600.0, "machine": avx2, "calibration": hour, **extra}
+        _fake_run(tmp_path, method, "cube-double-play", seed, per_task, **extra)
+
+    cube_double("near", 0, [70, 0, 0, 0, 0], machine=amx, episodes_per_task=50)
+    # the same recipe on another machine, under its own tag, with a speed-only flag: the row's second seed
+    speed_only = ["--policy.energy_grad=compiled"]
+    cube_double("near", 1, [60, 0, 0, 0, 0], tag="-epyc", train_args=speed_only, episodes_per_task=10)
     wide = ["--policy.energy_grad=compiled", "--policy.future_offsets=[8,16]"]
-    _fake_run(tmp_path, "near", "cube-double-play", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0,
-              machine=avx2, train_args=wide, calibration=hour)
-    _fake_run(tmp_path, "near", "cube-double-play", 1, [90, 30, 40, 10, 20], tag="-wide2", train_wall_s=3660.0,
-              machine=avx2, train_args=wide[1:], calibration=hour)
+    cube_double("near", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0, train_args=wide)
+    cube_double("near", 1, [90, 30, 40, 10, 20], tag="-wide2", train_wall_s=3660.0, train_args=wide[1:])
     # the same flags for another wall-clock: a recipe of its own
-    _fake_run(tmp_path, "near", "cube-double-play", 0, [0] * 5, tag="-wide-15m", train_wall_s=900.0, machine=avx2,
-              train_args=wide, calibration=quarter)
-    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [50, 10, 0, 0, 0], tag="-epyc", train_wall_s=3600.0, machine=avx2,
-              calibration=hour)
-    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, tag="-ogbench-jax", implementation="OGBench JAX")
+    cube_double("near", 0, [0] * 5, tag="-wide-15m", train_wall_s=900.0, train_args=wide, calibration=quarter)
+    cube_double("gciql", 0, [50, 10, 0, 0, 0], tag="-epyc")
+    jax = {"tag": "-ogbench-jax", "implementation": "OGBench JAX"}  # no machine, no calibration
+    _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, **jax)
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
     rows = _table((tmp_path / "results.md").read_text(), "NEaR recipe")
     assert [r["dataset"] for r in rows] == ["cube-double-play"] * 3
     shipped, wide, quarter = rows  # the shipped config first, then the flags, the longer wall-clock first
     # each recipe: its flags (not the speed-only one), its wall-clock where not the budget's, its tags
-    assert "shipped config" in shipped["NEaR recipe"] and all(t in shipped["NEaR recipe"] for t in ("none", "-epyc"))
+    assert "shipped config" in shipped["NEaR recipe"]
+    assert all(t in shipped["NEaR recipe"] for t in ("none", "-epyc"))
     assert "future_offsets" in wide["NEaR recipe"] and "energy_grad" not in wide["NEaR recipe"]
-    assert _numbers(wide["NEaR recipe"]) == [8, 16] and all(t in wide["NEaR recipe"] for t in ("-wide", "-wide2"))
+    assert _numbers(wide["NEaR recipe"]) == [8, 16] and all(
+        t in wide["NEaR recipe"] for t in ("-wide", "-wide2")
+    )
     assert _numbers(quarter["NEaR recipe"]) == [8, 16, 15] and "-wide-15m" in quarter["NEaR recipe"]
     # mean ± std, the seeds, each seed's success (its machine beside it), the minutes, the episodes per task
     _close(shipped["NEaR (this repo)"], 13, 1.41, 2, 14, 12, 60, 10, 50)
@@ -238,9 +286,17 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
 
 # The three CPUs this project has run on, as /proc/cpuinfo lists them (flags abridged, order kept).
 CPUINFO = {
-    "AMD EPYC, avx512_bf16": ("AMD EPYC 9R14", "fpu sse2 avx fma avx2 avx512f avx512dq avx512_bf16 avx512_vnni", True),
+    "AMD EPYC, avx512_bf16": (
+        "AMD EPYC 9R14",
+        "fpu sse2 avx fma avx2 avx512f avx512dq avx512_bf16 avx512_vnni",
+        True,
+    ),
     "AMD EPYC, AVX2 only": ("AMD EPYC 7R13 Processor", "fpu sse2 avx fma avx2 vaes", False),
-    "Intel Xeon, AMX": ("Intel(R) Xeon(R) Processor", "fpu avx2 avx512f avx512_bf16 amx_bf16 avx512_fp16 amx_tile", True),
+    "Intel Xeon, AMX": (
+        "Intel(R) Xeon(R) Processor",
+        "fpu avx2 avx512f avx512_bf16 amx_bf16 avx512_fp16 amx_tile",
+        True,
+    ),
 }
 
 
@@ -248,23 +304,33 @@ CPUINFO = {
 def test_bf16_only_where_the_cpu_has_native_bf16(cpu, tmp_path):
     model, flags, bf16 = CPUINFO[cpu]
     cpuinfo = tmp_path / "cpuinfo"
-    cpuinfo.write_text("".join(f"processor\t: {i}\nmodel name\t: {model}\nflags\t\t: {flags}\n\n" for i in range(2)))
+    cpuinfo.write_text(
+        "".join(f"processor\t: {i}\nmodel name\t: {model}\nflags\t\t: {flags}\n\n" for i in range(2))
+    )
     info = hardware.machine_info(cpuinfo)
     assert info["cpu_model"] == model and hardware.native_bf16(info) is bf16
     # the flags that decide the dtype are reported, the others (sse2, vaes, ...) are not
-    assert ("avx512_bf16" in info["cpu_flags"]) == ("avx512_bf16" in flags) and "sse2" not in info["cpu_flags"]
+    assert ("avx512_bf16" in info["cpu_flags"]) == ("avx512_bf16" in flags) and "sse2" not in info[
+        "cpu_flags"
+    ]
     assert ("amx_bf16" in info["cpu_flags"]) == ("amx_bf16" in flags) and "avx2" in info["cpu_flags"]
 
 
 def _finished_run_dir(run_dir: Path, steps: int = 20) -> None:
-    """What the stages leave behind, written by hand: calibration, training record, checkpoints, evaluations."""
+    """What the stages leave behind, by hand: calibration, training record, checkpoints, evaluations."""
     run_dir.mkdir(parents=True)
-    (run_dir / "calibration.json").write_text(json.dumps({"steps": steps, "s_per_step": 1.0, "probe_steps": 60, "train_seconds": 20}))
-    (run_dir / "train.json").write_text(json.dumps({"steps": steps, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0, "log": []}))
+    (run_dir / "calibration.json").write_text(
+        json.dumps({"steps": steps, "s_per_step": 1.0, "probe_steps": 60, "train_seconds": 20})
+    )
+    (run_dir / "train.json").write_text(
+        json.dumps({"steps": steps, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0, "log": []})
+    )
     for step in (10, steps):
         (run_dir / "train" / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
-        info = {"per_task": [{"task_id": t, "metrics": {"successes": [t % 2 == 0]}} for t in range(1, 6)],
-                "overall": {"pc_success": 40.0, "eval_s": 1.0}}  # fmt: skip
+        info = {
+            "per_task": [{"task_id": t, "metrics": {"successes": [t % 2 == 0]}} for t in range(1, 6)],
+            "overall": {"pc_success": 40.0, "eval_s": 1.0},
+        }
         (run_dir / "eval" / f"step_{step}").mkdir(parents=True)
         (run_dir / "eval" / f"step_{step}" / "eval_info.json").write_text(json.dumps(info))
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
@@ -296,8 +362,13 @@ def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path,
     run.options = replace(args, eval_batch_size=5)  # --eval_batch_size: lerobot-eval steps 5 envs together
     with pytest.raises(FileNotFoundError):  # the fake lerobot-eval wrote nothing
         run.result()
-    assert len(commands) == 1 and commands[0][0].endswith("lerobot-eval") and "--eval.batch_size=5" in commands[0]
-    assert "--eval.use_async_envs=false" in commands[0]  # one process: a subprocess per env costs ~0.8 GB each
+    assert (
+        len(commands) == 1
+        and commands[0][0].endswith("lerobot-eval")
+        and "--eval.batch_size=5" in commands[0]
+    )
+    # one process: a subprocess per env costs ~0.8 GB each
+    assert "--eval.use_async_envs=false" in commands[0]
 
 
 @pytest.mark.parametrize("method, saved, expected", [("near", 32, (32, 32)), ("gciql", 256, (256, 1024))])
@@ -310,12 +381,31 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
     run_dir = tmp_path / "runs" / f"{method}_play_seed0"
     _finished_run_dir(run_dir)
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model"
-    (last / "config.json").write_text(json.dumps({"goal_dims": [19, 20, 21], "batch_multiplier": 4 if method == "gciql" else 1,
-                                                  "optimizer_lr": 0.001, "device": "cpu"}))  # fmt: skip
+    (last / "config.json").write_text(
+        json.dumps(
+            {
+                "goal_dims": [19, 20, 21],
+                "batch_multiplier": 4 if method == "gciql" else 1,
+                "optimizer_lr": 0.001,
+                "device": "cpu",
+            }
+        )
+    )
     (last / "train_config.json").write_text(json.dumps({"batch_size": saved}))
-    (run_dir / "train.json").write_text(json.dumps({"steps": 20, "log_freq": 10, "wall_s": 21.0, "peak_rss_mb": 9.0,
-                                                    "log": [{"step": s, "updt_s": 0.5, "data_s": 0.0} for s in (10, 20)]}))  # fmt: skip
-    run = stages.Run(method, "play", 0, run_benchmark.BUDGETS["cpu-15m"], ("local/x", tmp_path / "x"), run_dir, args, {})
+    (run_dir / "train.json").write_text(
+        json.dumps(
+            {
+                "steps": 20,
+                "log_freq": 10,
+                "wall_s": 21.0,
+                "peak_rss_mb": 9.0,
+                "log": [{"step": s, "updt_s": 0.5, "data_s": 0.0} for s in (10, 20)],
+            }
+        )
+    )
+    run = stages.Run(
+        method, "play", 0, run_benchmark.BUDGETS["cpu-15m"], ("local/x", tmp_path / "x"), run_dir, args, {}
+    )
     result = run.result()
     assert (result["loader_batch_size"], result["batch_size"]) == expected
     assert result["speed"]["samples_per_s"] == expected[1] / 0.5
@@ -324,7 +414,7 @@ def test_the_result_records_the_batch_the_run_trained_with(tmp_path, monkeypatch
 
 
 def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
-    """OGBench's 1024 frames per step: the loader's 256 plus 3 x 256 drawn from memory, counted in the result."""
+    """OGBench's 1024 frames a step: the loader's 256 plus 3 x 256 drawn from memory, as the result counts."""
     args = RunOptions(budget_name="cpu-1h", threads=1)
     budget = run_benchmark.BUDGETS["cpu-1h"]
     for method in ("gcbc", "gciql", "near"):
@@ -339,8 +429,8 @@ def test_cpu_1h_baselines_train_on_ogbench_batches_mostly_from_memory(tmp_path):
 
 
 def _calibration_run(tmp_path, monkeypatch, probe_log):
-    """A cpu-15m NEaR run whose lerobot-train probes are faked: ``probe_log(steps, log_freq, started)`` returns the
-    probe's wall-clock and writes its log lines; the clock and the commands are recorded."""
+    """A cpu-15m NEaR run whose lerobot-train probes are faked: ``probe_log(steps, log_freq, started)``
+    returns the probe's wall-clock and writes its log lines; the clock and the commands are recorded."""
     args = RunOptions(budget_name="cpu-15m", threads=1)
     budget = run_benchmark.BUDGETS["cpu-15m"]
     run = stages.Run("near", "noisy", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "run", args, {})
@@ -353,7 +443,9 @@ def _calibration_run(tmp_path, monkeypatch, probe_log):
             return
         flag = {c.split("=", 1)[0]: c.split("=", 1)[1] for c in cmd if c.startswith("--")}
         warmup = int(flag.get("--policy.train_refine_warmup_steps", 0))
-        lines, wall = probe_log(int(flag["--steps"]), int(flag["--log_freq"]), warmup, clock[0], first=not commands)
+        lines, wall = probe_log(
+            int(flag["--steps"]), int(flag["--log_freq"]), warmup, clock[0], first=not commands
+        )
         log.write_text("\n".join(lines) + "\n")
         clock[0] += wall
         commands.append(cmd)
@@ -374,10 +466,11 @@ def _stamp(t: float) -> str:
 
 
 def test_the_calibration_times_each_phase_from_the_long_probes_own_log_lines(tmp_path, monkeypatch):
-    """A start-up of 40 s (+30 s on the first probe: a cold compile cache), T = 1 steps at 0.06 s, a 10 s compile at
-    the switch, T = 2 steps at 0.09 s, and a process exit that takes 2-8 s. The difference of the probes' wall-clocks
-    would read the start-ups' noise as steps; the long probe's log lines give each rate, and the run's count fills
-    what the budget leaves after the start-up and the switch: (900 - 40 - 10) / (0.06 / 2 + 0.09 / 2) steps."""
+    """A start-up of 40 s (+30 s on the first probe: a cold compile cache), T = 1 steps at 0.06 s, a 10 s
+    compile at the switch, T = 2 steps at 0.09 s, and a process exit that takes 2-8 s. The difference of the
+    probes' wall-clocks would read the start-ups' noise as steps; the long probe's log lines give each rate,
+    and the run's count fills what the budget leaves after the start-up and the switch: (900 - 40 - 10) /
+    (0.06 / 2 + 0.09 / 2) steps."""
 
     def probe_log(steps, log_freq, warmup, started, first):
         startup, exit_s = 40.0 + (30.0 if first else 0.0), 2.0 if first else 8.0
@@ -405,12 +498,13 @@ def test_the_calibration_times_each_phase_from_the_long_probes_own_log_lines(tmp
     difference = (calibration["probe_wall_s"][1] - calibration["probe_wall_s"][0]) / (900 - 50)
     assert abs(900 / difference / calibration["steps"] - 1) > 0.1
     assert calibration["core_matmul_gflops"] == 35.5
-    assert not any(p.is_dir() for p in (tmp_path / "run").iterdir())  # the probes' folders are gone, their logs kept
+    # the probes' folders are gone, their logs kept
+    assert not any(p.is_dir() for p in (tmp_path / "run").iterdir())
 
 
 def test_a_step_too_fast_for_whole_second_stamps_falls_back_to_the_probes_wall_clocks(tmp_path, monkeypatch):
-    """0.01 s steps: a phase lasts a few seconds, too short to time from LeRobot's stamps. The short probe runs again
-    after the long one, and the first start's cold compile cache (30 s) does not enter the rate."""
+    """0.01 s steps: a phase lasts a few seconds, too short to time from LeRobot's stamps. The short probe
+    runs again after the long one, and the first start's cold compile cache (30 s) does not enter the rate."""
 
     def probe_log(steps, log_freq, warmup, started, first):
         wall = 20.0 + 0.01 * steps + (30.0 if first else 0.0)
@@ -428,7 +522,9 @@ def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
     """Two hosts of one CPU name and flags, 2.5x apart: the row of their seeds says so; runs without the
     measurement show a dash."""
     for seed, rate in ((0, 35.2), (1, 88.4)):
-        _fake_run(tmp_path, "near", "noisy", seed, [80] * 5, calibration={"steps": 10, "core_matmul_gflops": rate})
+        _fake_run(
+            tmp_path, "near", "noisy", seed, [80] * 5, calibration={"steps": 10, "core_matmul_gflops": rate}
+        )
     _fake_run(tmp_path, "near", "play", 0, [80] * 5, calibration={"steps": 10})
     report.write_report(tmp_path, "cpu-15m", run_benchmark.BUDGETS["cpu-15m"])
     rows = _table((tmp_path / "results.md").read_text(), "overall")
@@ -440,27 +536,44 @@ def test_a_row_shows_the_core_rate_its_runs_were_calibrated_at(tmp_path):
         assert row["revision"] == "01234567"
 
 
-def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(tmp_path, capsys):
+def test_a_refine_warmup_fraction_gives_near_and_its_calibration_probes_the_same_mix_of_t1_steps(
+    tmp_path, capsys
+):
     args = RunOptions(budget_name="cpu-15m", threads=1, tag="-warmup")
     budget = replace(run_benchmark.BUDGETS["cpu-15m"], refine_warmup_fraction=0.6)
-    for method, steps, expected in (("near", 50, ["--policy.train_refine_warmup_steps=30"]),
-                                    ("near", 2500, ["--policy.train_refine_warmup_steps=1500"]), ("gciql", 2500, [])):  # fmt: skip
+    for method, steps, expected in (
+        ("near", 50, ["--policy.train_refine_warmup_steps=30"]),
+        ("near", 2500, ["--policy.train_refine_warmup_steps=1500"]),
+        ("gciql", 2500, []),
+    ):
         run = stages.Run(method, "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / method, args, {})
         cmd = run.train_command(steps, tmp_path / "train", 10, 50)
         assert [c for c in cmd if c.startswith("--policy.train_refine_warmup_steps=")] == expected
-    plain = stages.Run("near", "play", 0, replace(budget, refine_warmup_fraction=0.0), ("local/x", tmp_path / "x"),
-                       tmp_path / "p", args, {})  # fmt: skip
+    plain = stages.Run(
+        "near",
+        "play",
+        0,
+        replace(budget, refine_warmup_fraction=0.0),
+        ("local/x", tmp_path / "x"),
+        tmp_path / "p",
+        args,
+        {},
+    )
     assert not any("train_refine_warmup" in c for c in plain.train_command(2500, tmp_path / "train", 10, 50))
     # a recipe of its own in the report, and a fraction that is not one is refused before any work
-    assert tables.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != tables.recipe({"method": "near"})
+    assert tables.recipe({"method": "near", "refine_warmup_fraction": 0.6}) != tables.recipe(
+        {"method": "near"}
+    )
     with pytest.raises(SystemExit):
-        run_benchmark.main(["--stages=report", "--tag=-w", "--refine_warmup_fraction=1.0", f"--report_dir={tmp_path}"])
+        run_benchmark.main(
+            ["--stages=report", "--tag=-w", "--refine_warmup_fraction=1.0", f"--report_dir={tmp_path}"]
+        )
     assert "--refine_warmup_fraction must be in [0, 1)" in capsys.readouterr().err
 
 
 def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_switch(tmp_path):
-    """T = 1 steps at 0.2 s, then T = 2 steps at 0.5 s from step 600 on: no check while T = 1 lasts (its rate would
-    project too short a run), and after the switch the T = 2 rate alone projects the steps left."""
+    """T = 1 steps at 0.2 s, then T = 2 steps at 0.5 s from step 600 on: no check while T = 1 lasts (its rate
+    would project too short a run), and after the switch the T = 2 rate alone projects the steps left."""
     from datetime import datetime
 
     train_dir = tmp_path / "run" / "train"
@@ -477,39 +590,48 @@ def test_the_step_rate_check_projects_a_t1_warmup_run_from_the_rate_after_its_sw
         last.symlink_to(ckpt.name)
 
     def log_until(step: int):
-        times = {s: start + 10 + 0.2 * min(s, 600) + 0.5 * max(s - 600, 0) for s in range(100, step + 1, log_freq)}
-        lines = [LINE.replace("2026-12-13 10:32:19", datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S"))
-                 for t in times.values()]  # fmt: skip
+        times = {
+            s: start + 10 + 0.2 * min(s, 600) + 0.5 * max(s - 600, 0) for s in range(100, step + 1, log_freq)
+        }
+        lines = [
+            LINE.replace("2026-12-13 10:32:19", datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S"))
+            for t in times.values()
+        ]
         (tmp_path / "train.log").write_text("\n".join(lines) + "\n")
 
-    budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=450.0)
-    run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", RunOptions(), {})
-    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
-    check = run._step_rate_check(attempts, log_freq)
+    def watch(train_seconds: float) -> tuple[list[dict], object]:
+        """A fresh attempt of a run of this budget, and the step-rate check that watches it."""
+        budget = replace(run_benchmark.BUDGETS["smoke"], train_seconds=train_seconds)
+        run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", RunOptions(), {})
+        attempt = {"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps}
+        attempts = [{**attempt, "end": None}]
+        return attempts, run._step_rate_check(attempts, log_freq)
+
+    attempts, check = watch(450.0)
     save(500), log_until(500)
-    assert check() is None and attempts[0]["step_rate_checks"] == [{"at_step": 500, "skipped": "T = 1 warm-up until step 600"}]
+    assert check() is None and attempts[0]["step_rate_checks"] == [
+        {"at_step": 500, "skipped": "T = 1 warm-up until step 600"}
+    ]
     save(800), log_until(800)
     corrected = check()
     record = attempts[0]["step_rate_checks"][-1]
-    assert record["s_per_step"] == pytest.approx(0.5, abs=0.02) and record["startup_s"] == pytest.approx(10, abs=2)
-    # 10 + 120 + 100 s so far, 200 steps left at 0.5 s: 330 s, below the 450 s budget, so the run gets more steps
+    assert record["s_per_step"] == pytest.approx(0.5, abs=0.02)
+    assert record["startup_s"] == pytest.approx(10, abs=2)
+    # 10 + 120 + 100 s so far, 200 steps left at 0.5 s: 330 s, under the 450 s budget: the run gets more steps
     assert record["projected_s"] == pytest.approx(330, abs=10)
-    assert corrected == record["corrected_steps"] == pytest.approx(800 + (450 - 240 - 10) / 0.5, abs=10)  # 200 s left
-    # a run 3 % short of a 340 s budget: a restart would cost its 10 s start-up again and leave fewer steps (980) than
-    # it has (1000), so it goes on and ends early instead
-    short_of = stages.Run("near", "play", 0, replace(budget, train_seconds=340.0), ("x", tmp_path), tmp_path / "run",
-                          RunOptions(), {})  # fmt: skip
-    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
-    assert short_of._step_rate_check(attempts, log_freq)() is None
+    left = 450 - 240 - 10  # 200 s left
+    assert corrected == record["corrected_steps"] == pytest.approx(800 + left / 0.5, abs=10)
+    # a run 3 % short of a 340 s budget: a restart would cost its 10 s start-up again and leave fewer steps
+    # (980) than it has (1000), so it goes on and ends early instead
+    attempts, check = watch(340.0)
+    assert check() is None
     (record,) = attempts[0]["step_rate_checks"]
     assert record["projected_s"] == pytest.approx(330, abs=10) and "corrected_steps" not in record
     assert record["restart_steps"] == pytest.approx(800 + (340 - 240 - 10) / 0.5, abs=10)
-    # a run over a 250 s budget at step 800 with its 10 s start-up the only time left: it ends at that checkpoint,
-    # where a resume would only pay the start-up again for at most a step
-    spent = stages.Run("near", "play", 0, replace(budget, train_seconds=250.0), ("x", tmp_path), tmp_path / "run",
-                       RunOptions(), {})  # fmt: skip
-    attempts = [{"start": start, "log": str(tmp_path / "train.log"), "resumed_from": 0, "steps": steps, "end": None}]
-    assert spent._step_rate_check(attempts, log_freq)() == 800
+    # a run over a 250 s budget at step 800 with its 10 s start-up the only time left: it ends at that
+    # checkpoint, where a resume would only pay the start-up again for at most a step
+    attempts, check = watch(250.0)
+    assert check() == 800
     (record,) = attempts[0]["step_rate_checks"]
     assert record["stopped_at"] == 800 and record["projected_s"] > 250 and "corrected_steps" not in record
 
@@ -536,8 +658,10 @@ def test_a_run_the_step_rate_check_ends_at_a_checkpoint_is_not_resumed(tmp_path,
     assert json.loads((run.run_dir / "train.json").read_text())["steps"] == 40
 
 
-@pytest.mark.parametrize("flag", ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900",
-                                  "--refine_warmup_fraction=0.5"])
+@pytest.mark.parametrize(
+    "flag",
+    ["--eval_episodes=10", "--curve_episodes=0", "--train_seconds=900", "--refine_warmup_fraction=0.5"],
+)
 def test_a_budget_override_needs_a_tag(tmp_path, capsys, flag):
     with pytest.raises(SystemExit):
         run_benchmark.main(["--stages=report", flag, f"--report_dir={tmp_path}"])
@@ -548,13 +672,18 @@ def test_the_quarter_hour_budget_trains_near_at_batch_32_with_t1_for_the_first_h
     """cpu-15m's own recipe needs no flags and no tag; another warm-up fraction on it is a variant (a tag)."""
     budget = run_benchmark.BUDGETS["cpu-15m"]
     args = RunOptions(budget_name="cpu-15m", threads=1)
-    cmd = stages.Run("near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "near", args, {}).train_command(
-        4000, tmp_path / "train", 10, 50)
+    cmd = stages.Run(
+        "near", "play", 0, budget, ("local/x", tmp_path / "x"), tmp_path / "near", args, {}
+    ).train_command(4000, tmp_path / "train", 10, 50)
     assert "--batch_size=32" in cmd and "--policy.train_refine_warmup_steps=2000" in cmd
     assert run_benchmark.BUDGETS["cpu-1h"].refine_warmup_fraction == 0.0  # the hour keeps T = 2 throughout
-    run_benchmark.main(["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0.5", f"--report_dir={tmp_path}"])
+    run_benchmark.main(
+        ["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0.5", f"--report_dir={tmp_path}"]
+    )
     with pytest.raises(SystemExit):
-        run_benchmark.main(["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0", f"--report_dir={tmp_path}"])
+        run_benchmark.main(
+            ["--budget=cpu-15m", "--stages=report", "--refine_warmup_fraction=0", f"--report_dir={tmp_path}"]
+        )
     assert "needs a --tag" in capsys.readouterr().err
 
 
@@ -562,7 +691,11 @@ def test_a_budget_without_a_curve_evaluates_only_its_final_checkpoint(tmp_path, 
     for step in (5, 10):
         (tmp_path / "run" / "train" / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
     evaluated = []
-    monkeypatch.setattr(stages, "evaluate", lambda ckpt, out, episodes, *a, **k: evaluated.append((ckpt.parent.name, episodes)) or {})
+    monkeypatch.setattr(
+        stages,
+        "evaluate",
+        lambda ckpt, out, episodes, *a, **k: evaluated.append((ckpt.parent.name, episodes)) or {},
+    )
     budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3, curve_episodes=0)
     args = RunOptions()
     stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {}).evaluate(10)
@@ -574,8 +707,15 @@ def test_the_options_take_the_budgets_threads_and_bf16_where_the_device_has_it(m
     from benchmarks import options
 
     budget = run_benchmark.BUDGETS["cpu-1h"]
-    flags = {"budget": "cpu-1h", "device": "cpu", "threads": 0, "use_amp": "auto", "tag": "", "train_args": None,
-             "eval_batch_size": 1}
+    flags = {
+        "budget": "cpu-1h",
+        "device": "cpu",
+        "threads": 0,
+        "use_amp": "auto",
+        "tag": "",
+        "train_args": None,
+        "eval_batch_size": 1,
+    }
     monkeypatch.setattr(options, "native_bf16", lambda: False)
     opts = RunOptions.from_args(argparse.Namespace(**flags), budget)
     assert opts == RunOptions(budget_name="cpu-1h", threads=budget.threads, use_amp=False)
@@ -621,9 +761,15 @@ def _train_in_a_child(root, run_dir, steps, env):
     import subprocess
     import sys
 
-    return subprocess.Popen([sys.executable, "-c", _TRAIN_IN_A_CHILD, str(root), str(run_dir), str(steps)],
-                            cwd=common.ROOT, env=env, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-c", _TRAIN_IN_A_CHILD, str(root), str(run_dir), str(steps)],
+        cwd=common.ROOT,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def _kill_when(proc, ready, timeout=600):
@@ -635,17 +781,20 @@ def _kill_when(proc, ready, timeout=600):
     # whatever else the machine runs (240 s was too short beside two benchmark runs)
     deadline = time.time() + timeout
     while not ready():
-        assert proc.poll() is None, f"the run ended before it could be interrupted:\n{proc.stdout.read()[-2000:]}"
+        assert proc.poll() is None, (
+            f"the run ended before it could be interrupted:\n{proc.stdout.read()[-2000:]}"
+        )
         assert time.time() < deadline, "the run never reached the point to interrupt it at"
         time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)  # the benchmark and its lerobot-train child, as a killed session would
+    # the benchmark and its lerobot-train child, as a killed session would
+    os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
 
 
 @pytest.mark.slow
 def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path, tiny_dataset):
-    """Killed after its first checkpoint, the stage resumes with LeRobot's --resume=true and ends at the planned
-    step count with a checkpoint that loads; killed before any checkpoint, it starts over cleanly."""
+    """Killed after its first checkpoint, the stage resumes with LeRobot's --resume=true and ends at the
+    planned step count with a checkpoint that loads; killed before any checkpoint, it starts over cleanly."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
@@ -667,7 +816,8 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     assert sorted(common.checkpoints(run_dir / "train")) == [first_saved, steps]
     assert record["log"][-1]["step"] == steps and record["wall_s"] > 0
     policy = NEaRPolicy.from_pretrained(run_dir / "train" / "checkpoints" / "last" / "pretrained_model")
-    assert int(policy.ema_updates) == steps  # the resumed run carried on the first one's EMA, to the last step
+    # the resumed run carried on the first one's EMA, to the last step
+    assert int(policy.ema_updates) == steps
 
     # killed before its first checkpoint: nothing to resume, so the stage starts over in a clean folder
     fresh = tmp_path / "fresh"
@@ -681,27 +831,34 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 
 @pytest.mark.slow
 def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_path, tiny_dataset):
-    """Calibrated to far more steps than its budget holds, the stage measures the run's rate at its first checkpoint,
-    resumes from it with the count that fills the budget (and again at a later checkpoint if the rate drifts), and
-    the learning rate still ends at the last step."""
+    """Calibrated to far more steps than its budget holds, the stage measures the run's rate at its first
+    checkpoint, resumes from it with the count that fills the budget (and again at a later checkpoint if the
+    rate drifts), and the learning rate still ends at the last step."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2", "--policy.dim_model=16",
-            "--policy.n_layers=1", "--policy.n_heads=2")
+    tiny = (
+        "--policy.horizon=4",
+        "--policy.state_stride=2",
+        "--policy.n_action_steps=2",
+        "--policy.dim_model=16",
+        "--policy.n_layers=1",
+        "--policy.n_heads=2",
+    )
     args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
     # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
     budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=6, train_seconds=60.0)
     run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), tmp_path / "run", args, env)
-    # the rate of this machine now, from a probe as the calibration would take it; the smoke budget's short probe
-    # reads up to ~1.6x slower than the steady rate (its start-up weighs more), so ask for 3x what it says fits
+    # this machine's rate now, from a probe as the calibration takes it; the smoke budget's short probe
+    # reads up to ~1.6x slower than the steady rate (its start-up weighs more): ask for 3x what it says fits
     probe = run.calibrate()
-    too_many = 3 * int(budget.train_seconds / probe["s_per_step"])  # (the smoke budget caps probe["steps"] at 20)
+    too_many = 3 * int(budget.train_seconds / probe["s_per_step"])  # the smoke budget caps probe["steps"]
     record = run.train(too_many)
     attempts = record["attempts"]
     check = attempts[0]["step_rate_checks"][-1]
-    assert check["projected_s"] > 1.25 * budget.train_seconds  # left alone, the run would have overrun its budget
+    # left alone, the run would have overrun its budget
+    assert check["projected_s"] > 1.25 * budget.train_seconds
     assert attempts[1]["steps"] == check["corrected_steps"] < too_many
     assert attempts[1]["resumed_from"] == check["at_step"] and record["resumed"] == len(attempts) - 1 >= 1
     # every later correction resumed from the checkpoint it was made at, and the last count is the run's
@@ -713,27 +870,34 @@ def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_p
     assert record["steps"] == (stops[-1] if stops else attempts[-1]["steps"])
     assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["attempts"]
     assert max(common.checkpoints(run.run_dir / "train")) == record["steps"]
-    assert record["log"][-1]["step"] <= record["steps"] and all(  # one log line per step count, no repeats
-        a["step"] < b["step"] for a, b in zip(record["log"], record["log"][1:], strict=False))
+    assert record["log"][-1]["step"] <= record["steps"]
+    # one log line per step count, no repeats
+    assert all(a["step"] < b["step"] for a, b in zip(record["log"], record["log"][1:], strict=False))
     state = run.last_checkpoint.parent / "training_state"
     scheduler = json.loads((state / "scheduler_state.json").read_text())
     assert scheduler["last_epoch"] == record["steps"]
     if not stops:
-        assert scheduler["_last_lr"][0] == pytest.approx(NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3)
+        assert scheduler["_last_lr"][0] == pytest.approx(
+            NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3
+        )
     assert int(NEaRPolicy.from_pretrained(run.last_checkpoint).ema_updates) == record["steps"]
 
 
 def test_the_inference_sweep_evaluates_on_the_env_a_checkpoint_was_trained_for(tmp_path):
     from benchmarks.sweep_inference import trained_env_task
 
-    (tmp_path / "train_config.json").write_text(json.dumps({"env": {"type": "ogbench", "task": "scene-play-v0"}}))
+    (tmp_path / "train_config.json").write_text(
+        json.dumps({"env": {"type": "ogbench", "task": "scene-play-v0"}})
+    )
     assert trained_env_task(tmp_path) == "scene-play-v0"
-    (tmp_path / "train_config.json").unlink()  # a checkpoint saved outside lerobot-train: cube-single, as before
+    (
+        tmp_path / "train_config.json"
+    ).unlink()  # a checkpoint saved outside lerobot-train: cube-single, as before
     assert trained_env_task(tmp_path) == "cube-single-v0"
 
 
 def test_the_benchmarks_commands_keep_torch_and_its_compiler_to_the_budgets_threads(monkeypatch):
-    """One core per run: torch's threads and inductor's compile workers alike; malloc's settings stay the user's."""
+    """One core per run: torch's threads and inductor's compile workers; malloc's settings stay the user's."""
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "1")
     env = common.subprocess_env(1)
     assert env["OMP_NUM_THREADS"] == env["TORCHINDUCTOR_COMPILE_THREADS"] == "1"
@@ -742,14 +906,16 @@ def test_the_benchmarks_commands_keep_torch_and_its_compiler_to_the_budgets_thre
 
 @pytest.mark.slow
 def test_counting_a_steps_flops_leaves_its_compiled_gradient_compiled():
-    """The FLOP count runs the step eager under its dispatch mode; the steps after it still run the compiled graphs
-    (they ran ~350 eager ops instead once the gradient had been compiled inside the mode)."""
+    """The FLOP count runs the step eager under its dispatch mode; the steps after it still run the compiled
+    graphs (they ran ~350 eager ops instead once the gradient had been compiled inside the mode)."""
     import torch
     from torch.profiler import ProfilerActivity, profile
 
     from benchmarks import speed
 
-    policy = speed.build_policy({"energy_grad": "compiled", "dim_model": 16, "n_layers": 1, "n_heads": 2}, "cpu")
+    policy = speed.build_policy(
+        {"energy_grad": "compiled", "dim_model": 16, "n_layers": 1, "n_heads": 2}, "cpu"
+    )
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3)
 
     def compiled_graph_calls() -> int:
@@ -764,12 +930,12 @@ def test_counting_a_steps_flops_leaves_its_compiled_gradient_compiled():
 
 
 def test_the_flop_count_matches_a_hand_count_first_and_second_order():
-    """The fraction-of-peak figures rest on this count. An MLP x (B, I) -> W1 (I, H) -> relu -> W2 (H, O): forward
-    2BIH + 2BHO, backward twice that (weights' and inputs' gradients; x needs none, so 2BIH less). Then NEaR's shape
-    of step, a gradient of an energy E = |x W|^2 / 2 taken with create_graph and trained through: the inner grad
-    x W W^T is 2 matmuls (forward, inner backward), and the outer backward 4 more: to W along both of its uses
-    (W^T itself; x W through G W, then x^T), and to x, a leaf that asks for its gradient as NEaR's refined states
-    do: 6 x 2BIO."""
+    """The fraction-of-peak figures rest on this count. An MLP x (B, I) -> W1 (I, H) -> relu -> W2 (H, O):
+    forward 2BIH + 2BHO, backward twice that (weights' and inputs' gradients; x needs none, so 2BIH less).
+    Then NEaR's shape of step, a gradient of an energy E = |x W|^2 / 2 taken with create_graph and trained
+    through: the inner grad x W W^T is 2 matmuls (forward, inner backward), and the outer backward 4 more: to
+    W along both of its uses (W^T itself; x W through G W, then x^T), and to x, a leaf that asks for its
+    gradient as NEaR's refined states do: 6 x 2BIO."""
     import torch
 
     from benchmarks import speed

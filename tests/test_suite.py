@@ -36,8 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.mark.parametrize("env", SUITE_ENVS)
 def test_goal_dims_are_what_ogbench_oracle_goal_reads(env):
-    """OGBench's oracle goal representation (the -oraclerep envs) holds exactly the objects; our goal dims must
-    reproduce it from the full observation, so the planner clamps what the success test reads."""
+    """OGBench's oracle goal representation (the -oraclerep envs) holds exactly the objects; our goal dims
+    must reproduce it from the full observation, so the planner clamps what the success test reads."""
     spec = describe(env)
     ogbench_env = make_ogbench(resolve_task(env))
     try:
@@ -95,8 +95,15 @@ def suite_collected(tmp_path_factory):
     out = {}
     for env in ("cube-double", "scene", "puzzle-3x3"):
         for dataset_type in ("play", "noisy"):
-            cfg = CollectConfig(env=env, dataset_type=dataset_type, save_path=str(tmp / f"{env}-{dataset_type}.npz"),
-                                num_episodes=2, num_val_episodes=1, episode_length=EP_LEN, num_workers=0)  # fmt: skip
+            cfg = CollectConfig(
+                env=env,
+                dataset_type=dataset_type,
+                save_path=str(tmp / f"{env}-{dataset_type}.npz"),
+                num_episodes=2,
+                num_val_episodes=1,
+                episode_length=EP_LEN,
+                num_workers=0,
+            )
             out[env, dataset_type] = collect_dataset(cfg)
     return out
 
@@ -143,7 +150,9 @@ def test_protocol_per_env_follows_commands_sh():
         return CollectConfig(env=env, dataset_type=t).protocol
 
     assert proto("puzzle-3x3", "noisy")["p_random_action"] == 0.2
-    assert proto("cube-double", "noisy")["p_random_action"] == proto("scene", "noisy")["p_random_action"] == 0.1
+    assert (
+        proto("cube-double", "noisy")["p_random_action"] == proto("scene", "noisy")["p_random_action"] == 0.1
+    )
     assert all(proto(e, "play")["p_random_action"] == 0 for e in ("cube-double", "scene", "puzzle-3x3"))
     assert p_stack_range("cube-double-v0") == (0.0, 0.25) and p_stack_range("cube-single-v0") == (0.0, 0.0)
     assert CollectConfig(env="scene", dataset_type="noisy").dataset_name == "scene-noisy-v0"
@@ -157,7 +166,8 @@ def test_oracles_per_subtask_type():
     proto = CollectConfig(env="scene", dataset_type="noisy").protocol
     env, oracles = _make_env_and_oracles("scene-v0", proto, EP_LEN)
     assert sorted(oracles) == ["button", "cube", "drawer", "window"]
-    assert oracles["cube"]._max_step == 100  # as generate_manipspace.py passes it (its reset() sets 200 again)
+    # as generate_manipspace.py passes it (its reset() sets 200 again)
+    assert oracles["cube"]._max_step == 100
     env, oracles = _make_env_and_oracles("puzzle-3x3-v0", CollectConfig(env="puzzle-3x3").protocol, EP_LEN)
     assert list(oracles) == ["button"] and oracles["button"]._gripper_always_closed
 
@@ -174,8 +184,16 @@ def test_p_stack_is_drawn_per_episode_and_passed_to_every_new_target(monkeypatch
         return original(self, return_info=return_info, p_stack=p_stack)
 
     monkeypatch.setattr(CubeEnv, "set_new_target", recording)
-    report = collect_dataset(CollectConfig(env="cube-double", save_path=str(tmp_path / "c.npz"), num_episodes=2,
-                                           num_val_episodes=0, episode_length=200, num_workers=0))  # fmt: skip
+    report = collect_dataset(
+        CollectConfig(
+            env="cube-double",
+            save_path=str(tmp_path / "c.npz"),
+            num_episodes=2,
+            num_val_episodes=0,
+            episode_length=200,
+            num_workers=0,
+        )
+    )
     assert report["summary"]["train"]["segments_per_episode"] >= 1
     drawn = sorted(set(seen))
     assert len(drawn) == 2 and all(0.0 <= p <= 0.25 for p in drawn)  # one draw per episode, in U(0, 0.25)
@@ -193,13 +211,21 @@ def test_scene_health_check_and_redo(monkeypatch, tmp_path):
     assert is_healthy_scene_episode(in_drawer)
 
     def run(name):
-        cfg = CollectConfig(env="scene", save_path=str(tmp_path / f"{name}.npz"), num_episodes=1, num_val_episodes=0,
-                            episode_length=30, num_workers=0)  # fmt: skip
+        cfg = CollectConfig(
+            env="scene",
+            save_path=str(tmp_path / f"{name}.npz"),
+            num_episodes=1,
+            num_val_episodes=0,
+            episode_length=30,
+            num_workers=0,
+        )
         return load_npz(collect_dataset(cfg)["train_path"], NpzLayout.of_env("scene-v0"))
 
     first = run("first")
     calls = []
-    monkeypatch.setattr(collect_mod, "is_healthy_scene_episode", lambda qpos: calls.append(1) or len(calls) > 1)
+    monkeypatch.setattr(
+        collect_mod, "is_healthy_scene_episode", lambda qpos: calls.append(1) or len(calls) > 1
+    )
     redone = run("redone")
     assert len(calls) == 2  # the first attempt was rejected and the episode collected again from new seeds
     assert not np.array_equal(first["observations"], redone["observations"])
@@ -210,8 +236,15 @@ def test_suite_collection_is_byte_identical_across_workers(tmp_path):
 
     paths = []
     for workers in (0, 2):
-        cfg = CollectConfig(env="puzzle-3x3", dataset_type="noisy", save_path=str(tmp_path / f"w{workers}.npz"),
-                            num_episodes=2, num_val_episodes=1, episode_length=20, num_workers=workers)  # fmt: skip
+        cfg = CollectConfig(
+            env="puzzle-3x3",
+            dataset_type="noisy",
+            save_path=str(tmp_path / f"w{workers}.npz"),
+            num_episodes=2,
+            num_val_episodes=1,
+            episode_length=20,
+            num_workers=workers,
+        )
         paths.append(collect_dataset(cfg)["train_path"])
     assert len({hashlib.sha256(Path(p).read_bytes()).hexdigest() for p in paths}) == 1
 
@@ -232,7 +265,9 @@ def _near_config(**kw):
 
     from lerobot_near.policies.near.configuration_near import NEaRConfig
 
-    cfg = NEaRConfig(dim_model=16, n_layers=1, n_heads=2, dim_feedforward=32, inverse_dynamics_hidden_dims=[16], **kw)
+    cfg = NEaRConfig(
+        dim_model=16, n_layers=1, n_heads=2, dim_feedforward=32, inverse_dynamics_hidden_dims=[16], **kw
+    )
     cfg.input_features = {OBS_STATE: PolicyFeature(FeatureType.STATE, (37,))}
     cfg.output_features = {ACTION: PolicyFeature(FeatureType.ACTION, (5,))}
     return cfg
@@ -251,7 +286,9 @@ def test_goal_groups_resolve_by_name_and_mismatches_name_both():
     with pytest.raises(ConfigError, match="disagree"):
         cfg.set_dataset_feature_metadata(features)
     with pytest.raises(ConfigError, match="per-dim names"):
-        _near_config(goal_groups=["objects"]).set_dataset_feature_metadata({"observation.state": {"names": None}})
+        _near_config(goal_groups=["objects"]).set_dataset_feature_metadata(
+            {"observation.state": {"names": None}}
+        )
     with pytest.raises(ConfigError, match="without a dataset"):
         _near_config(goal_groups=["objects"]).validate_features()
     with pytest.raises(ConfigError, match="another env"):
@@ -265,10 +302,14 @@ def test_a_checkpoint_fed_another_envs_states_names_both_envs():
     from lerobot_near.policies.near.processor_near import make_near_pre_post_processors
 
     cfg = _near_config(goal_dims=[19, 20, 21])
-    stats = {OBS_STATE: {"mean": np.zeros(37), "std": np.ones(37), "min": -np.ones(37), "max": np.ones(37)},
-             "action": {"mean": np.zeros(5), "std": np.ones(5), "min": -np.ones(5), "max": np.ones(5)}}  # fmt: skip
+    stats = {
+        OBS_STATE: {"mean": np.zeros(37), "std": np.ones(37), "min": -np.ones(37), "max": np.ones(37)},
+        "action": {"mean": np.zeros(5), "std": np.ones(5), "min": -np.ones(5), "max": np.ones(5)},
+    }
     pre, _ = make_near_pre_post_processors(cfg, stats)
-    with pytest.raises(ValueError, match=r"28 dims \(OGBench's cube-single-v0\).*37-dim states \(OGBench's cube-double-v0\)"):
+    with pytest.raises(
+        ValueError, match=r"28 dims \(OGBench's cube-single-v0\).*37-dim states \(OGBench's cube-double-v0\)"
+    ):
         pre({OBS_STATE: torch.zeros(1, 28), OBS_GOAL: torch.zeros(1, 28)})
 
 
@@ -313,7 +354,8 @@ def test_eval_env_matches_ogbench_evaluation_loop(env, monkeypatch):
     theirs = _ogbench_episode(raw, task_id=2, seed=3, actions=actions)
     ours = _our_episode(env, task_id=2, seed=3, actions=actions)
     assert theirs[:2] == ours[:2] == (horizon, False)
-    np.testing.assert_allclose(theirs[2], ours[2], rtol=0, atol=1e-6)  # ours are float32, as LeRobot's features
+    # ours are float32, as LeRobot's features
+    np.testing.assert_allclose(theirs[2], ours[2], rtol=0, atol=1e-6)
 
     env_class = type(raw.unwrapped)
     class_reset, class_post_step = env_class.reset, env_class.post_step
@@ -383,8 +425,20 @@ def test_diagnose_records_when_each_object_reached_its_goal():
     state[0, 4:, cube1[1]] = 0.65  # cube 1 within 0.35 from step 4 on
     progress = object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)
     assert progress == [
-        {"group": "cube_0_pos", "first_at_goal": 3, "at_goal_at_end": False, "start_radii": 2.5, "closest_radii": 0.75},
-        {"group": "cube_1_pos", "first_at_goal": 4, "at_goal_at_end": True, "start_radii": 2.5, "closest_radii": 0.88},
+        {
+            "group": "cube_0_pos",
+            "first_at_goal": 3,
+            "at_goal_at_end": False,
+            "start_radii": 2.5,
+            "closest_radii": 0.75,
+        },
+        {
+            "group": "cube_1_pos",
+            "first_at_goal": 4,
+            "at_goal_at_end": True,
+            "start_radii": 2.5,
+            "closest_radii": 0.88,
+        },
     ]
     state[0, :, cube1[1]] = 0.5  # 0.5 > 0.4: never counted
     assert object_progress({OBS_STATE: state, OBS_GOAL: goal}, groups)[1]["first_at_goal"] is None

@@ -1,11 +1,12 @@
 """Write the numbers OGBench's own GCBC and GCIQL compute, for tests/test_parity.py to compare ours against.
 
-Runs OGBench's JAX agents (``impls/agents/gcbc.py``, ``gciql.py``) once on a fixed batch with fixed weights and
-saves a small fixture: the batch, every weight, each loss term and the gradients of each agent's total loss.
-Needs a JAX environment and an OGBench checkout; CI needs neither (only the numbers come into the repo):
+Runs OGBench's JAX agents (``impls/agents/gcbc.py``, ``gciql.py``) once on a fixed batch with fixed weights
+and saves a small fixture: the batch, every weight, each loss term and the gradients of each agent's total
+loss. Needs a JAX environment and an OGBench checkout; CI needs neither (only the numbers come into the repo):
 
     python -m venv /tmp/jax && /tmp/jax/bin/pip install "jax[cpu]" flax optax distrax ml_collections
-    /tmp/jax/bin/python benchmarks/parity/make_fixture.py --ogbench_path=<checkout> --out=tests/fixtures/ogbench_parity.npz
+    /tmp/jax/bin/python benchmarks/parity/make_fixture.py --ogbench_path=<checkout> \\
+        --out=tests/fixtures/ogbench_parity.npz
 
 Small networks (2 x 32) keep the file small; the code path is the one OGBench trains with.
 """
@@ -41,16 +42,28 @@ def goal_statistics(gc_dataset_cls, dataset_cls, config) -> dict[str, np.ndarray
     terminals = np.zeros(size, dtype=np.float32)
     terminals[np.cumsum(EPISODE_LENGTHS) - 1] = 1
     episode_of = np.repeat(np.arange(len(EPISODE_LENGTHS)), EPISODE_LENGTHS)
-    data = dataset_cls.create(observations=np.zeros((size, 1), np.float32), terminals=terminals,
-                              actions=np.zeros((size, 1), np.float32), next_observations=np.zeros((size, 1), np.float32))  # fmt: skip
+    data = dataset_cls.create(
+        observations=np.zeros((size, 1), np.float32),
+        terminals=terminals,
+        actions=np.zeros((size, 1), np.float32),
+        next_observations=np.zeros((size, 1), np.float32),
+    )
     gc = gc_dataset_cls(data, config)
     idxs = np.tile(np.arange(size), REPEATS)
     np.random.seed(0)
-    out = {"goals/episode_lengths": np.array(EPISODE_LENGTHS), "goals/repeats": np.array(REPEATS),
-           "goals/offset_edges": np.array(OFFSET_EDGES)}  # fmt: skip
+    out = {
+        "goals/episode_lengths": np.array(EPISODE_LENGTHS),
+        "goals/repeats": np.array(REPEATS),
+        "goals/offset_edges": np.array(OFFSET_EDGES),
+    }
     for mix in ("value", "actor"):
-        goals = gc.sample_goals(idxs, config[f"{mix}_p_curgoal"], config[f"{mix}_p_trajgoal"],
-                                config[f"{mix}_p_randomgoal"], config[f"{mix}_geom_sample"])  # fmt: skip
+        goals = gc.sample_goals(
+            idxs,
+            config[f"{mix}_p_curgoal"],
+            config[f"{mix}_p_trajgoal"],
+            config[f"{mix}_p_randomgoal"],
+            config[f"{mix}_geom_sample"],
+        )
         out[f"goals/{mix}"] = goal_summary(idxs, goals, episode_of)
     return out
 
@@ -103,9 +116,12 @@ def main() -> None:
     batch = fixed_batch(np.random.default_rng(0))
     ex_obs, ex_act = batch["observations"][:1], batch["actions"][:1]
     fixture: dict[str, np.ndarray] = {f"batch/{k}": v for k, v in batch.items()}
-    revision = args.revision or subprocess.run(
-        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=impls.parent
-    ).stdout.strip()
+    revision = (
+        args.revision
+        or subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=impls.parent
+        ).stdout.strip()
+    )
     fixture["meta/ogbench_revision"] = np.array(revision or "unknown")
 
     cfg = gcbc_config()
@@ -132,7 +148,13 @@ def main() -> None:
         fixture.update({f"{tag}/params/{k}": v for k, v in flatten(params).items()})
         fixture.update({f"{tag}/grads/{k}": v for k, v in flatten(grads).items()})
         fixture[f"{tag}/loss/total"] = np.float32(loss)
-        for term in ("value/value_loss", "critic/critic_loss", "actor/actor_loss", "actor/q_loss", "actor/bc_loss"):
+        for term in (
+            "value/value_loss",
+            "critic/critic_loss",
+            "actor/actor_loss",
+            "actor/q_loss",
+            "actor/bc_loss",
+        ):
             fixture[f"{tag}/loss/{term.split('/')[1]}"] = np.float32(info[term])
 
     fixture.update(goal_statistics(GCDataset, Dataset, gciql_config()))

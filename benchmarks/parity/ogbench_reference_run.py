@@ -1,10 +1,12 @@
-"""OGBench's own JAX GCBC / GCIQL (``impls/main.py``, unchanged) on this project's data, for the reference rows
-of a wall-clock budget's table: same npz files, same training time, OGBench's evaluation (50 episodes x 5 tasks).
+"""OGBench's own JAX GCBC / GCIQL (``impls/main.py``, unchanged) on this project's data, for the reference
+rows of a wall-clock budget's table: same npz files, same training time, OGBench's evaluation (50 episodes x
+5 tasks).
 
 Runs in a JAX environment with ogbench installed, from an OGBench checkout; OGBench's code stays outside the
 repository, and only the result file comes in:
 
-    python -m venv /tmp/jax && /tmp/jax/bin/pip install "jax[cpu]" flax optax distrax ml_collections ogbench "wandb<0.19"
+    python -m venv /tmp/jax && /tmp/jax/bin/pip install "jax[cpu]" flax optax distrax ml_collections \
+        ogbench "wandb<0.19"
     taskset -c 0 /tmp/jax/bin/python benchmarks/parity/ogbench_reference_run.py --ogbench_path=<checkout> \
         --agent=gciql --dataset=play --train_npz=<...>/cube-single-play-1000ep.npz \
         --val_npz=<...>/cube-single-play-1000ep-val.npz --train_seconds=3600 --out=/tmp/ogbench_runs
@@ -12,7 +14,8 @@ repository, and only the result file comes in:
 ``taskset -c 0`` plus single-threaded XLA keeps it on one core, like the budget's PyTorch runs. A probe of
 ``--probe_steps`` updates times OGBench's step; the run then trains ``train_seconds / s_per_step`` steps and
 evaluates once at the end (main.py also evaluates at step 1; that time is not counted as training). Weights &
-Biases runs offline (wandb < 0.19: OGBench's ``setup_wandb`` passes ``start_method``, which later wandb rejects). The result file (``<out>/<method>-ogbench-jax_<dataset>_seed<seed>.json``) has the fields
+Biases runs offline (wandb < 0.19: OGBench's ``setup_wandb`` passes ``start_method``, which later wandb
+rejects). The result file (``<out>/<method>-ogbench-jax_<dataset>_seed<seed>.json``) has the fields
 ``benchmarks/report.py`` reads; copy it to ``benchmarks/reports/<budget>/runs/`` and rebuild the report.
 """
 
@@ -47,6 +50,7 @@ def agent_flags(agent: str, dataset: str) -> list[str]:
     config = json.loads((ROOT / "configs" / f"gciql_cube_single_{dataset}.json").read_text())
     return [f"--agent.alpha={config['policy']['alpha']}"]
 
+
 # Run inside the child: point OGBench's dataset loader at our files and keep W&B offline, then run main.py.
 BOOTSTRAP = """
 import functools, runpy, sys
@@ -66,18 +70,35 @@ def read_csv(path: Path) -> list[dict]:
 
 def run_main(args, data_dir: Path, save_dir: Path, steps: int, log_interval: int, eval_episodes: int) -> Path:
     """One main.py run; returns the folder it wrote train.csv / eval.csv to."""
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
-               JAX_PLATFORMS="cpu", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), WANDB_MODE="offline")  # fmt: skip
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+        JAX_PLATFORMS="cpu",
+        MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
+        WANDB_MODE="offline",
+    )
     cmd = [
-        sys.executable, "-c", BOOTSTRAP, str(data_dir), f"--env_name={DATASETS[args.dataset]}",
-        f"--agent=agents/{args.agent}.py", f"--seed={args.seed}", f"--train_steps={steps}",
-        f"--log_interval={log_interval}", f"--eval_interval={steps}", f"--save_interval={10 * steps}",
-        f"--eval_episodes={eval_episodes}", "--video_episodes=0", f"--save_dir={save_dir}",
+        sys.executable,
+        "-c",
+        BOOTSTRAP,
+        str(data_dir),
+        f"--env_name={DATASETS[args.dataset]}",
+        f"--agent=agents/{args.agent}.py",
+        f"--seed={args.seed}",
+        f"--train_steps={steps}",
+        f"--log_interval={log_interval}",
+        f"--eval_interval={steps}",
+        f"--save_interval={10 * steps}",
+        f"--eval_episodes={eval_episodes}",
+        "--video_episodes=0",
+        f"--save_dir={save_dir}",
         *agent_flags(args.agent, args.dataset),
-    ]  # fmt: skip
+    ]
     log = save_dir.with_suffix(".log")
     with log.open("w") as f:
-        proc = subprocess.run(cmd, cwd=Path(args.ogbench_path) / "impls", env=env, stdout=f, stderr=subprocess.STDOUT)
+        proc = subprocess.run(
+            cmd, cwd=Path(args.ogbench_path) / "impls", env=env, stdout=f, stderr=subprocess.STDOUT
+        )
     if proc.returncode != 0:
         raise SystemExit(f"OGBench's main.py failed ({proc.returncode}); see {log}")
     (run_dir,) = {p.parent for p in save_dir.glob("**/train.csv")}
@@ -85,7 +106,7 @@ def run_main(args, data_dir: Path, save_dir: Path, steps: int, log_interval: int
 
 
 def seconds_per_step(train_rows: list[dict]) -> float:
-    """Median of main.py's per-interval step time, without the first interval (it holds the step-1 evaluation)."""
+    """Median of main.py's per-interval step time, but the first interval's (it holds the step-1 eval)."""
     times = [float(r["time/epoch_time"]) for r in train_rows]
     return float(np.median(times[1:] or times))
 
@@ -105,8 +126,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     impls = Path(args.ogbench_path) / "impls" / "main.py"
-    for path, what in ((impls, "--ogbench_path has no impls/main.py"), (Path(args.train_npz), "--train_npz"),
-                       (Path(args.val_npz), "--val_npz")):  # fmt: skip
+    for path, what in (
+        (impls, "--ogbench_path has no impls/main.py"),
+        (Path(args.train_npz), "--train_npz"),
+        (Path(args.val_npz), "--val_npz"),
+    ):
         if not path.is_file():
             raise SystemExit(f"{what}: {path} is not a file")
     out = Path(args.out)
@@ -135,20 +159,43 @@ def main(argv: list[str] | None = None) -> None:
             per_task[str(len(per_task) + 1)] = 100 * float(value)
     step_s = seconds_per_step(train_rows)
     batch = json.loads((run / "flags.json").read_text())["agent"]["batch_size"]
-    final = {"step": steps, "episodes_per_task": args.eval_episodes, "per_task": per_task,
-             "overall": 100 * float(final_row["evaluation/overall_success"])}  # fmt: skip
+    final = {
+        "step": steps,
+        "episodes_per_task": args.eval_episodes,
+        "per_task": per_task,
+        "overall": 100 * float(final_row["evaluation/overall_success"]),
+    }
     result = {
-        "method": args.agent, "dataset": args.dataset, "seed": args.seed, "goal_dims": None, "steps": steps,
-        "batch_size": batch, "final": final, "curve": [final], "train_log": [],
-        "speed": {"s_per_step": step_s, "samples_per_s": batch / step_s},  # main.py does not time its sampling
-        "train_wall_s": step_s * steps, "calibration": {"probe_steps": args.probe_steps, "s_per_step": s_per_step,
-                                                        "steps": steps, "train_seconds": args.train_seconds},
-        "implementation": "OGBench impls/main.py (JAX)", "tag": "-ogbench-jax", "threads": 1,
-        "revision": args.ogbench_revision or "unknown", "machine": machine_info(),
-    }  # fmt: skip
+        "method": args.agent,
+        "dataset": args.dataset,
+        "seed": args.seed,
+        "goal_dims": None,
+        "steps": steps,
+        "batch_size": batch,
+        "final": final,
+        "curve": [final],
+        "train_log": [],
+        # main.py does not time its sampling
+        "speed": {"s_per_step": step_s, "samples_per_s": batch / step_s},
+        "train_wall_s": step_s * steps,
+        "calibration": {
+            "probe_steps": args.probe_steps,
+            "s_per_step": s_per_step,
+            "steps": steps,
+            "train_seconds": args.train_seconds,
+        },
+        "implementation": "OGBench impls/main.py (JAX)",
+        "tag": "-ogbench-jax",
+        "threads": 1,
+        "revision": args.ogbench_revision or "unknown",
+        "machine": machine_info(),
+    }
     path = out / f"{name}.json"
     write_text_atomic(path, json.dumps(result))
-    print(f"{name}: {steps} steps x {batch} in {step_s * steps / 60:.0f} min, success {final['overall']:.1f} %: {path}")
+    print(
+        f"{name}: {steps} steps x {batch} in {step_s * steps / 60:.0f} min, "
+        f"success {final['overall']:.1f} %: {path}"
+    )
 
 
 if __name__ == "__main__":
