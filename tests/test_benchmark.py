@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import calibration, common, report, run_benchmark, stages, tables
+from benchmarks import calibration, common, report, run_benchmark, stages, tables, training
 from benchmarks.options import RunOptions
 from lerobot_near import hardware
 
@@ -341,7 +341,7 @@ def _finished_run_dir(run_dir: Path, steps: int = 20) -> None:
 
 def test_stages_are_done_when_their_output_exists_and_rerun_redoes_one(tmp_path, monkeypatch):
     commands = []
-    for module in (stages, common):  # every command a stage would start
+    for module in (stages, training, common):  # every command a stage would start
         monkeypatch.setattr(module, "run", lambda cmd, log, env=None: commands.append(cmd))
     args = RunOptions(budget_name="cpu-1h", threads=1)
     budget = run_benchmark.BUDGETS["cpu-1h"]
@@ -451,10 +451,9 @@ def _calibration_run(tmp_path, monkeypatch, probe_log):
         commands.append(cmd)
         Path(flag["--output_dir"]).mkdir(parents=True)
 
-    monkeypatch.setattr(stages, "run", fake_run)
     monkeypatch.setattr(calibration, "run", fake_run)  # the probes
-    monkeypatch.setattr(stages.time, "perf_counter", lambda: clock[0])
-    monkeypatch.setattr(stages.time, "time", lambda: clock[0])
+    monkeypatch.setattr(calibration.time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(calibration.time, "time", lambda: clock[0])
     (tmp_path / "run").mkdir()
     return run, commands
 
@@ -652,7 +651,7 @@ def test_a_run_the_step_rate_check_ends_at_a_checkpoint_is_not_resumed(tmp_path,
         (ckpt.parent / "last").symlink_to(ckpt.name)
         return 40  # what the watch returns when the budget is spent at step 40
 
-    monkeypatch.setattr(stages, "run", fake_run)
+    monkeypatch.setattr(training, "run", fake_run)
     record = run.train(100)
     assert len(commands) == 1 and record["steps"] == 40 and record["resumed"] == 0
     assert json.loads((run.run_dir / "train.json").read_text())["steps"] == 40
@@ -737,7 +736,7 @@ def test_unknown_stage_to_rerun_is_refused(tmp_path, capsys):
 def test_a_run_saves_exactly_the_budgets_checkpoints_the_last_at_the_final_step(steps):
     """LeRobot saves at every multiple of save_freq and at the last step: with 4 checkpoints and 16513 steps a
     floor would save 16512 and 16513, evaluating a near-duplicate."""
-    freq = stages.save_frequency(steps, 4)
+    freq = training.save_frequency(steps, 4)
     saved = {s for s in range(1, steps + 1) if s % freq == 0 or s == steps}
     assert len(saved) == 4 and max(saved) == steps
 
@@ -938,7 +937,7 @@ def test_the_flop_count_matches_a_hand_count_first_and_second_order():
     gradient as NEaR's refined states do: 6 x 2BIO."""
     import torch
 
-    from benchmarks import speed
+    from benchmarks import flops
 
     b, i, h, o = 8, 16, 32, 4
     w1, w2 = torch.randn(i, h, requires_grad=True), torch.randn(h, o, requires_grad=True)
@@ -947,7 +946,7 @@ def test_the_flop_count_matches_a_hand_count_first_and_second_order():
     def mlp():
         (torch.relu(x @ w1) @ w2).sum().backward()
 
-    assert speed.count_flops(mlp) == 2 * b * i * h + 2 * b * h * o + (2 * b * h * o) * 2 + 2 * b * i * h
+    assert flops.count_flops(mlp) == 2 * b * i * h + 2 * b * h * o + (2 * b * h * o) * 2 + 2 * b * i * h
 
     w = torch.randn(i, o, requires_grad=True)
 
@@ -957,4 +956,4 @@ def test_the_flop_count_matches_a_hand_count_first_and_second_order():
         (grad,) = torch.autograd.grad(energy, xs, create_graph=True)
         grad.sum().backward()
 
-    assert speed.count_flops(second_order) == 6 * 2 * b * i * o
+    assert flops.count_flops(second_order) == 6 * 2 * b * i * o
