@@ -26,7 +26,11 @@ def machine_info(cpuinfo: Path = Path("/proc/cpuinfo")) -> dict:
                 model = value.strip()
             elif key.strip() == "flags" and not flags:
                 flags = set(value.split())
-    return {"cpu_model": model, "cpu_flags": [f for f in FLAGS_OF_INTEREST if f in flags], "cores": os.cpu_count()}
+    return {
+        "cpu_model": model,
+        "cpu_flags": [f for f in FLAGS_OF_INTEREST if f in flags],
+        "cores": os.cpu_count(),
+    }
 
 
 def native_bf16(info: dict | None = None) -> bool:

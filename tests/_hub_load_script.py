@@ -19,6 +19,9 @@ torch.manual_seed(3)
 actions = []
 with torch.inference_mode():
     for _ in range(3):
-        obs = {"observation.state": torch.randn(1, 28, generator=g), "observation.goal": torch.randn(1, 28, generator=g)}
+        obs = {
+            "observation.state": torch.randn(1, 28, generator=g),
+            "observation.goal": torch.randn(1, 28, generator=g),
+        }
         actions.append(post(policy.select_action(pre(obs))).tolist())
 print(json.dumps(actions))

@@ -20,7 +20,9 @@ def create_repo(self, repo_id, **kwargs):
     return SimpleNamespace(repo_id=repo_id)
 
 
-def upload_folder(self, *, repo_id, folder_path, path_in_repo=None, allow_patterns=None, ignore_patterns=None, **kwargs):
+def upload_folder(
+    self, *, repo_id, folder_path, path_in_repo=None, allow_patterns=None, ignore_patterns=None, **kwargs
+):
     """HfApi.upload_folder without the network: the files are chosen by huggingface_hub's own
     `_prepare_upload_folder_additions` (its allow/ignore filtering), so the test checks the patterns LeRobot
     passes, not a re-implementation of the filter."""
@@ -41,15 +43,26 @@ huggingface_hub.HfApi.upload_folder = upload_folder
 huggingface_hub.HfApi._validate_yaml = lambda self, *a, **k: None  # a POST to the hub in real life
 huggingface_hub.RepoCard.validate = lambda self, *a, **k: None  # the same
 
+from helpers import TINY_TRAIN_FLAGS  # noqa: E402  (tests/ is this script's folder)
 from lerobot.scripts import lerobot_train  # noqa: E402
 
 sys.argv = [
-    "lerobot-train", "--policy.type=near", "--policy.device=cpu", "--policy.push_to_hub=true",
-    "--policy.repo_id=tester/near-tiny", "--policy.horizon=6", "--policy.state_stride=2",
-    "--policy.dim_model=32", "--policy.n_layers=1", "--policy.n_heads=2", "--policy.dim_feedforward=64",
+    "lerobot-train",
+    "--policy.type=near",
+    "--policy.device=cpu",
+    "--policy.push_to_hub=true",
+    "--policy.repo_id=tester/near-tiny",
+    *TINY_TRAIN_FLAGS,
     "--policy.inverse_dynamics_hidden_dims=[32]",
-    "--dataset.repo_id=local/near_tiny", f"--dataset.root={dataset_root}", "--steps=2", "--batch_size=8",
-    "--num_workers=0", "--save_freq=2", "--log_freq=1", "--wandb.enable=false", f"--output_dir={work / 'train'}",
-]  # fmt: skip
+    "--dataset.repo_id=local/near_tiny",
+    f"--dataset.root={dataset_root}",
+    "--steps=2",
+    "--batch_size=8",
+    "--num_workers=0",
+    "--save_freq=2",
+    "--log_freq=1",
+    "--wandb.enable=false",
+    f"--output_dir={work / 'train'}",
+]
 lerobot_train.main()
 (work / "calls.json").write_text(json.dumps(calls))

@@ -1,4 +1,4 @@
-"""Helpers the tests share: a tiny structured dataset, a small NEaR config and policy, a plain training loop."""
+"""What the tests share: a tiny structured dataset, a small NEaR config and policy, a plain training loop."""
 
 from __future__ import annotations
 
@@ -6,6 +6,15 @@ import numpy as np
 import torch
 
 STATE_DIM, ACTION_DIM = 28, 5
+# A tiny NEaR as lerobot-train flags, shared by the tests that start LeRobot's commands.
+TINY_TRAIN_FLAGS = [
+    "--policy.horizon=6",
+    "--policy.state_stride=2",
+    "--policy.dim_model=32",
+    "--policy.n_layers=1",
+    "--policy.n_heads=2",
+    "--policy.dim_feedforward=64",
+]
 
 
 def synthetic_episode(rng: np.random.Generator, length: int) -> tuple[np.ndarray, np.ndarray]:
@@ -28,7 +37,11 @@ def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = 
 
     # cube-single's dim names, as lerobot-near-convert writes them (goal_groups and held-out groups read them)
     features = {
-        "observation.state": {"dtype": "float32", "shape": (STATE_DIM,), "names": list(describe("cube-single-v0").state_names)},
+        "observation.state": {
+            "dtype": "float32",
+            "shape": (STATE_DIM,),
+            "names": list(describe("cube-single-v0").state_names),
+        },
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
     }
     ds = LeRobotDataset.create(repo_id=repo_id, fps=20, root=root, features=features, use_videos=False)
@@ -71,7 +84,9 @@ def make_tiny_policy(dataset, **overrides):
     return policy, pre, post
 
 
-def train(policy, pre, dataset, steps: int, batch_size: int = 64, lr: float = 1e-3, seed: int = 0) -> list[float]:
+def train(
+    policy, pre, dataset, steps: int, batch_size: int = 64, lr: float = 1e-3, seed: int = 0
+) -> list[float]:
     """A plain optimisation loop for unit tests (the real path is lerobot-train, tested end to end)."""
     torch.manual_seed(seed)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=True, drop_last=True)

@@ -41,6 +41,7 @@ state_dims = LAYOUT.state_dims
 def load_npz(path, layout=LAYOUT):
     return _load_npz(path, layout)
 
+
 EP_LEN = 40
 
 
@@ -106,7 +107,9 @@ def test_collected_npz_has_official_layout(datasets_collected, dataset_type):
         # the state is the env's observation: cube position = (qpos cube xyz - centre) * 10
         centre = np.array([0.425, 0.0, 0.0], dtype=np.float32)
         np.testing.assert_allclose(
-            arrays["observations"][:, state_dims("cube_pos")], (arrays["qpos"][:, 14:17] - centre) * 10, atol=1e-4
+            arrays["observations"][:, state_dims("cube_pos")],
+            (arrays["qpos"][:, 14:17] - centre) * 10,
+            atol=1e-4,
         )
 
 
@@ -332,7 +335,9 @@ def test_uncached_name_offline_fails_fast_with_instructions(tmp_path, monkeypatc
         resolve_dataset_name("cube-single-play-v0", str(tmp_path))
     message = str(err.value)
     assert "https://rail.eecs.berkeley.edu/datasets/ogbench/cube-single-play-v0.npz" in message
-    assert str(tmp_path) in message and "lerobot-near-collect --env=cube-single --dataset_type=play" in message
+    assert (
+        str(tmp_path) in message and "lerobot-near-collect --env=cube-single --dataset_type=play" in message
+    )
     assert [p.name for p in tmp_path.iterdir()] == []  # no partial download
     with pytest.raises(DatasetNotFoundError, match="--download=false"):
         resolve_dataset_name("cube-single-noisy-v0", str(tmp_path), download=False)
@@ -364,9 +369,18 @@ def test_cli_collect_then_convert(tmp_path, monkeypatch, capsys):
 
     save = tmp_path / "c.npz"
     root = tmp_path / "lr"
-    argv = ["lerobot-near-collect", "--dataset_type=noisy", f"--save_path={save}", "--num_episodes=2",
-            "--num_val_episodes=1", "--episode_length=15", "--num_workers=0", "--convert=true",
-            "--repo_id=local/c", f"--root={root}"]  # fmt: skip
+    argv = [
+        "lerobot-near-collect",
+        "--dataset_type=noisy",
+        f"--save_path={save}",
+        "--num_episodes=2",
+        "--num_val_episodes=1",
+        "--episode_length=15",
+        "--num_workers=0",
+        "--convert=true",
+        "--repo_id=local/c",
+        f"--root={root}",
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     collect_mod.main()
     assert len(LeRobotDataset("local/c", root=root)) == 30
@@ -393,7 +407,9 @@ def test_convert_overwrite_never_deletes_a_folder_that_is_not_a_dataset(tmp_path
     (user / "sub").mkdir(parents=True)
     (user / "notes.txt").write_text("x")
     with pytest.raises(OutputExistsError, match="not a LeRobotDataset"):
-        convert_npz_to_lerobot(datasets_collected["play"]["train_path"], "local/p", user, val=False, overwrite=True)
+        convert_npz_to_lerobot(
+            datasets_collected["play"]["train_path"], "local/p", user, val=False, overwrite=True
+        )
     assert (user / "notes.txt").read_text() == "x" and (user / "sub").is_dir()
 
 
@@ -409,8 +425,15 @@ def test_collect_checks_every_output_before_the_first_episode(tmp_path, monkeypa
     (root / "meta").mkdir(parents=True)
     (root / "meta" / "info.json").write_text("{}")
     _no_episodes_allowed(monkeypatch)
-    argv = ["lerobot-near-collect", f"--save_path={tmp_path / 'c.npz'}", "--num_episodes=2", "--episode_length=15",
-            "--num_workers=0", "--convert=true", f"--root={root}"]  # fmt: skip
+    argv = [
+        "lerobot-near-collect",
+        f"--save_path={tmp_path / 'c.npz'}",
+        "--num_episodes=2",
+        "--episode_length=15",
+        "--num_workers=0",
+        "--convert=true",
+        f"--root={root}",
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as exit_info:
         collect_mod.main()
@@ -427,8 +450,17 @@ def test_collect_train_only_with_zero_val_episodes(tmp_path, monkeypatch):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = tmp_path / "lr"
-    argv = ["lerobot-near-collect", f"--save_path={tmp_path / 'c.npz'}", "--num_episodes=2", "--num_val_episodes=0",
-            "--episode_length=15", "--num_workers=0", "--convert=true", "--repo_id=local/c", f"--root={root}"]  # fmt: skip
+    argv = [
+        "lerobot-near-collect",
+        f"--save_path={tmp_path / 'c.npz'}",
+        "--num_episodes=2",
+        "--num_val_episodes=0",
+        "--episode_length=15",
+        "--num_workers=0",
+        "--convert=true",
+        "--repo_id=local/c",
+        f"--root={root}",
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     collect_mod.main()
     assert len(LeRobotDataset("local/c", root=root)) == 30

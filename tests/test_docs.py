@@ -1,5 +1,5 @@
-"""What a user reads works: the README documents every knob, its commands name only flags that exist, its links
-resolve, and it runs the test command CI runs."""
+"""What a user reads works: the README documents every knob, its commands name only flags that exist, its
+links resolve, and it runs the test command CI runs."""
 
 from __future__ import annotations
 
@@ -23,9 +23,13 @@ from lerobot_near.tools.release import ReleaseConfig
 
 ROOT = Path(__file__).parents[1]
 README = (ROOT / "README.md").read_text()
-PLUGIN_COMMANDS = {"lerobot-near-collect": CollectConfig, "lerobot-near-convert": ConvertConfig,
-                   "lerobot-near-diagnose": DiagnoseConfig, "lerobot-near-release": ReleaseConfig,
-                   "lerobot-near-graph": BuildGraphConfig}  # fmt: skip
+PLUGIN_COMMANDS = {
+    "lerobot-near-collect": CollectConfig,
+    "lerobot-near-convert": ConvertConfig,
+    "lerobot-near-diagnose": DiagnoseConfig,
+    "lerobot-near-release": ReleaseConfig,
+    "lerobot-near-graph": BuildGraphConfig,
+}
 # lerobot-train / lerobot-eval flags of the groups this plugin defines, checked against its configs
 GROUPS = {"policy": (NEaRGraphConfig,), "env": (OGBenchEnvConfig,), "eval": (EvalConfig,)}
 
@@ -37,7 +41,8 @@ def _names(*classes) -> set[str]:
 def test_every_config_knob_is_in_the_readme():
     inherited = _names(PreTrainedConfig) - {"push_to_hub"}
     for config in (NEaRConfig, NEaRGraphConfig):
-        sizes = {"graph_num_nodes", "graph_num_edges", "graph_cell_sizes"}  # filled by the build, not set by users
+        # filled by the build, not set by users
+        sizes = {"graph_num_nodes", "graph_num_edges", "graph_cell_sizes"}
         knobs = [f.name for f in dataclasses.fields(config) if f.name not in inherited | sizes]
         missing = [k for k in knobs if f"`{k}`" not in README]
         assert not missing, f"README.md does not document {missing}"
@@ -62,8 +67,13 @@ def test_the_readme_commands_name_only_flags_that_exist():
         if program in PLUGIN_COMMANDS:
             unknown = set(flags) - _names(PLUGIN_COMMANDS[program])
         elif program in ("lerobot-train", "lerobot-eval"):
-            unknown = {f for f in flags if "." in f and f.split(".")[0] in GROUPS
-                       and f.split(".", 1)[1] not in _names(*GROUPS[f.split(".")[0]]) | {"path", "type"}}  # fmt: skip
+            unknown = {
+                f
+                for f in flags
+                if "." in f
+                and f.split(".")[0] in GROUPS
+                and f.split(".", 1)[1] not in _names(*GROUPS[f.split(".")[0]]) | {"path", "type"}
+            }
         else:
             continue
         assert not unknown, f"{' '.join(words)}: no such flag {sorted(unknown)}"
@@ -84,6 +94,7 @@ def test_the_readme_is_for_users_and_runs_the_ci_test_command():
     assert len(lines) <= 300
     first = "\n".join(lines[:80])
     assert "Results at a glance" in first and "98 ± 1" in first  # the headline, early
-    assert not re.search(r"\bissue \d+|\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}\b", README)  # no issue numbers, no commit hashes
+    # no issue numbers, no commit hashes
+    assert not re.search(r"\bissue \d+|\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}\b", README)
     command = ".venv/bin/python -m pytest -q tests"
     assert command in README and command in (ROOT / ".ci" / "run").read_text()

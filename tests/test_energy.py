@@ -33,7 +33,9 @@ def test_boundary_mask_fixes_prefix_and_goal_dims_only():
 def test_second_order_gradient_runs_on_cpu_and_reaches_every_parameter():
     torch.manual_seed(0)
     for head in ("ae", "scalar"):
-        energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32, head=head)
+        energy = TrajectoryEnergy(
+            state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32, head=head
+        )
         if head == "scalar":
             torch.nn.init.normal_(energy.head.weight)  # zero-init head would give a zero gradient
         target = torch.randn(3, 6, 5)
@@ -52,7 +54,9 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
     gradients of a loss on the refined states (what training backpropagates), in float64."""
     torch.manual_seed(2)
     for head in ("ae", "scalar"):
-        energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=2, n_heads=2, dim_feedforward=32, head=head)
+        energy = TrajectoryEnergy(
+            state_dim=5, horizon=6, dim=16, n_layers=2, n_heads=2, dim_feedforward=32, head=head
+        )
         energy = energy.double()
         with torch.no_grad():
             for p in energy.parameters():  # off the initialisation: non-trivial norms, a live scalar head
@@ -63,7 +67,9 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
         eta = torch.tensor(0.3, dtype=torch.float64)
         results = []
         for grad_mode in ("autograd", "analytic"):
-            steps = refine(energy, start, target, free, types, eta, n_steps=2, create_graph=True, energy_grad=grad_mode)
+            steps = refine(
+                energy, start, target, free, types, eta, n_steps=2, create_graph=True, energy_grad=grad_mode
+            )
             loss = sum((s.states - target).pow(2)[free].sum() for s in steps)
             grads = torch.autograd.grad(loss, list(energy.parameters()))
             results.append((torch.stack([s.energy for s in steps]), steps[-1].states, grads))
@@ -78,16 +84,28 @@ def test_analytic_energy_gradient_equals_autograd_to_first_and_second_order():
         plans = []
         for grad_mode in ("autograd", "analytic"):
             torch.manual_seed(3)
-            plans.append(plan(energy, target[:, :1], target[:, -1], [3, 5], horizon=6, step_size=eta, n_steps=2,
-                              samples_per_candidate=2, energy_grad=grad_mode))
+            plans.append(
+                plan(
+                    energy,
+                    target[:, :1],
+                    target[:, -1],
+                    [3, 5],
+                    horizon=6,
+                    step_size=eta,
+                    n_steps=2,
+                    samples_per_candidate=2,
+                    energy_grad=grad_mode,
+                )
+            )
         torch.testing.assert_close(plans[1].trajectory, plans[0].trajectory, rtol=1e-10, atol=1e-10)
         torch.testing.assert_close(plans[1].energies, plans[0].energies, rtol=1e-10, atol=1e-10)
 
 
 @pytest.mark.slow
 def test_compiled_energy_gradient_trains_like_autograd():
-    """energy_grad="compiled" (inductor, float32): the refined states and every parameter's gradient as autograd's
-    double backward gives them in training (compiling costs about a minute; planning runs the same function)."""
+    """energy_grad="compiled" (inductor, float32): the refined states and every parameter's gradient as
+    autograd's double backward gives them in training (compiling costs about a minute; planning runs the same
+    function)."""
     torch.manual_seed(4)
     energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32)
     target = torch.randn(3, 6, 5)
@@ -95,7 +113,9 @@ def test_compiled_energy_gradient_trains_like_autograd():
     start = torch.where(free, torch.randn_like(target), target)
     results = []
     for grad_mode in ("autograd", "compiled"):
-        steps = refine(energy, start, target, free, types, torch.tensor(0.5), 2, create_graph=True, energy_grad=grad_mode)
+        steps = refine(
+            energy, start, target, free, types, torch.tensor(0.5), 2, create_graph=True, energy_grad=grad_mode
+        )
         loss = sum((s.states - target).pow(2)[free].sum() for s in steps)
         results.append((steps[-1].states, torch.autograd.grad(loss, list(energy.parameters()))))
     (s0, g0), (s1, g1) = results
@@ -114,8 +134,16 @@ def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
         assert torch.equal(step.states[~free], target[~free])
         assert not torch.equal(step.states[free], start[free])  # and the free ones did move
     prefix, goal = torch.randn(2, 2, 7), torch.randn(2, 7)
-    result = plan(energy, prefix, goal, [3, 5, 7], horizon=8, step_size=torch.tensor(2.0), n_steps=3,
-                  samples_per_candidate=2)
+    result = plan(
+        energy,
+        prefix,
+        goal,
+        [3, 5, 7],
+        horizon=8,
+        step_size=torch.tensor(2.0),
+        n_steps=3,
+        samples_per_candidate=2,
+    )
     assert torch.equal(result.trajectory[:, :2], prefix)
     rows = torch.arange(2)
     assert torch.equal(result.trajectory[rows, result.chosen_goal_index], goal)
@@ -126,17 +154,27 @@ def test_fixed_states_stay_bit_exact_through_refinement_and_planning():
 
 
 def test_plan_returns_the_minimum_energy_trajectory_recomputed_independently():
-    """Eq. 12, checked from outside plan(): the returned trajectory's own energy (recomputed with the mask of the
-    chosen t_g) is the minimum over every candidate and noise draw, and the chosen t_g is that draw's candidate,
-    also when the winner is a later draw of a later candidate (the ``best // n`` indexing)."""
-    energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32).eval()
+    """Eq. 12, checked from outside plan(): the returned trajectory's own energy (recomputed with the mask of
+    the chosen t_g) is the minimum over every candidate and noise draw, and the chosen t_g is that draw's
+    candidate, also when the winner is a later draw of a later candidate (the ``best // n`` indexing)."""
+    energy = TrajectoryEnergy(
+        state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32
+    ).eval()
     candidates, n = [2, 3, 4, 5], 3
     checked_late_draw = False
     for seed in range(40):
         torch.manual_seed(seed)
         prefix, goal = torch.randn(3, 1, 5), torch.randn(3, 5)
-        result = plan(energy, prefix, goal, candidates, horizon=6, step_size=torch.tensor(0.5), n_steps=2,
-                      samples_per_candidate=n)  # fmt: skip
+        result = plan(
+            energy,
+            prefix,
+            goal,
+            candidates,
+            horizon=6,
+            step_size=torch.tensor(0.5),
+            n_steps=2,
+            samples_per_candidate=n,
+        )
         flat = result.energies.flatten(1)
         for row in range(3):
             winner = int(flat[row].argmin())
@@ -152,12 +190,14 @@ def test_plan_returns_the_minimum_energy_trajectory_recomputed_independently():
 
 
 def test_plan_with_per_row_candidates_and_a_warm_start():
-    """Warm-started replanning (NEaRConfig.warm_start_alpha): each row refines its own goal indices, and the free
-    states start at sqrt(a) init + sqrt(1 - a) eps, the training corruption of Eq. 3, instead of pure noise."""
+    """Warm-started replanning (NEaRConfig.warm_start_alpha): each row refines its own goal indices, and the
+    free states start at sqrt(a) init + sqrt(1 - a) eps (Eq. 3's training corruption), not pure noise."""
     import lerobot_near.policies.near.planning as planning
 
     torch.manual_seed(2)
-    energy = TrajectoryEnergy(state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32).eval()
+    energy = TrajectoryEnergy(
+        state_dim=5, horizon=6, dim=16, n_layers=1, n_heads=2, dim_feedforward=32
+    ).eval()
     prefix, goal, init = torch.randn(2, 1, 5), torch.randn(2, 5), torch.randn(2, 6, 5)
     candidates = torch.tensor([[2, 3], [4, 5]])
     starts = []
@@ -170,8 +210,17 @@ def test_plan_with_per_row_candidates_and_a_warm_start():
     try:
         planning.refine = recording
         torch.manual_seed(3)
-        result = plan(energy, prefix, goal, candidates, horizon=6, step_size=torch.tensor(1.0), n_steps=1,
-                      init=init, init_alpha=0.64)  # fmt: skip
+        result = plan(
+            energy,
+            prefix,
+            goal,
+            candidates,
+            horizon=6,
+            step_size=torch.tensor(1.0),
+            n_steps=1,
+            init=init,
+            init_alpha=0.64,
+        )
     finally:
         planning.refine = original
     assert result.chosen_goal_index[0] in (2, 3) and result.chosen_goal_index[1] in (4, 5)

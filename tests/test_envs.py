@@ -70,7 +70,10 @@ class CubeOraclePolicy(PreTrainedPolicy):
             self._oracles = [self._make_oracle() for _ in states]
         if not self.scripted:
             return torch.zeros(len(states), 5)
-        actions = [o.select_action(None, self._oracle_info(s, g)) for o, s, g in zip(self._oracles, states, goals, strict=False)]
+        actions = [
+            o.select_action(None, self._oracle_info(s, g))
+            for o, s, g in zip(self._oracles, states, goals, strict=False)
+        ]
         return torch.tensor(np.stack(actions), dtype=torch.float32)
 
     @staticmethod
@@ -116,7 +119,9 @@ def run_lerobot_eval(envs, policy, n_episodes, **kwargs):
     to_action = PolicyProcessorPipeline(
         steps=[], to_transition=policy_action_to_transition, to_output=transition_to_policy_action
     )
-    return eval_policy_all(envs, policy, identity, identity, identity, to_action, n_episodes, start_seed=1000, **kwargs)
+    return eval_policy_all(
+        envs, policy, identity, identity, identity, to_action, n_episodes, start_seed=1000, **kwargs
+    )
 
 
 # --- names -------------------------------------------------------------------------------------------
@@ -243,7 +248,9 @@ def test_time_limit_truncates_at_200_steps():
 @pytest.mark.parametrize("mode", [gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.NEXT_STEP])
 def test_success_terminates_and_autoreset_keeps_the_task(mode):
     task_id, task = 2, cube_single_tasks()[1]
-    vec = gym.vector.SyncVectorEnv([lambda: make_ogbench_env(task_id=task_id, render_goal=False)], autoreset_mode=mode)
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: make_ogbench_env(task_id=task_id, render_goal=False)], autoreset_mode=mode
+    )
     vec.reset(seed=[0])
     ogb = vec.envs[0].unwrapped.ogbench_env
     ogb._data.joint("object_joint_0").qpos[:3] = task["goal_xyzs"][0]  # teleport the cube onto its target
@@ -279,9 +286,12 @@ def test_lerobot_eval_counts_oracle_success_per_task():
     cfg = OGBenchEnvConfig(render_goal=False)
     envs = cfg.create_envs(n_envs=2, use_async_envs=False)
     policy = CubeOraclePolicy()
-    info = run_lerobot_eval(envs, policy, n_episodes=3)  # 2 rollouts per task: the 2nd re-resets the same vec env
+    # 2 rollouts per task: the 2nd re-resets the same vec env
+    info = run_lerobot_eval(envs, policy, n_episodes=3)
 
-    assert [(t["task_group"], t["task_id"]) for t in info["per_task"]] == [("cube-single", k) for k in range(1, 6)]
+    assert [(t["task_group"], t["task_id"]) for t in info["per_task"]] == [
+        ("cube-single", k) for k in range(1, 6)
+    ]
     for entry in info["per_task"]:
         assert entry["metrics"]["successes"] == [True] * 3
     assert info["per_group"]["cube-single"]["pc_success"] == info["overall"]["pc_success"] == 100.0
@@ -317,7 +327,9 @@ def test_lerobot_eval_async_vector_env():
 
 def test_lerobot_eval_writes_a_video(tmp_path):
     envs = OGBenchEnvConfig(task_ids=[3]).create_envs(n_envs=1)
-    info = run_lerobot_eval(envs, CubeOraclePolicy(), n_episodes=1, max_episodes_rendered=1, videos_dir=tmp_path)
+    info = run_lerobot_eval(
+        envs, CubeOraclePolicy(), n_episodes=1, max_episodes_rendered=1, videos_dir=tmp_path
+    )
     (video,) = info["per_task"][0]["metrics"]["video_paths"]
     assert video.endswith("cube-single_3/eval_episode_0.mp4")
     import av
@@ -349,10 +361,13 @@ def test_only_ogbenchs_float32_box_warning_is_silenced():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         import_ogbench()  # puts its narrow filter in front again
-        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float32)  # float64 bounds: the silenced warning
+        # float64 bounds: the silenced warning
+        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float32)
         assert not [w for w in caught if "precision lowered" in str(w.message)]
-        warnings.warn("precision lowered by casting to float32", UserWarning, stacklevel=1)  # same words, this module
-        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float16)  # float16: another message of Box's
+        # same words, this module
+        warnings.warn("precision lowered by casting to float32", UserWarning, stacklevel=1)
+        # float16: another message of Box's
+        gym.spaces.Box(low=np.zeros(3), high=np.ones(3), dtype=np.float16)
     messages = [str(w.message) for w in caught]
     assert "precision lowered by casting to float32" in messages, messages
     assert any("float16" in m for m in messages), messages

@@ -54,7 +54,11 @@ def test_push_to_hub_and_offline_load_from_hub_cache(tiny_dataset, tmp_path):
     (cache / "models--tester--near-tiny" / "refs").mkdir()
     (cache / "models--tester--near-tiny" / "refs" / "main").write_text(commit)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HUB_CACHE": str(cache)}
-    from_hub = json.loads(_run([str(HERE / "_hub_load_script.py"), "tester/near-tiny"], env).strip().splitlines()[-1])
+    from_hub = json.loads(
+        _run([str(HERE / "_hub_load_script.py"), "tester/near-tiny"], env).strip().splitlines()[-1]
+    )
     local = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
-    from_disk = json.loads(_run([str(HERE / "_hub_load_script.py"), str(local)], env).strip().splitlines()[-1])
+    from_disk = json.loads(
+        _run([str(HERE / "_hub_load_script.py"), str(local)], env).strip().splitlines()[-1]
+    )
     assert from_hub == from_disk

@@ -1,6 +1,6 @@
-"""The tree is the dependency graph: core/ imports no env, dataset tool, policy or tools/ command, so every policy
-and tool can stand on it; and no policy imports tools/, so a policy loads without the commands built on it (read
-off the modules' own import statements)."""
+"""The tree is the dependency graph: core/ imports no env, dataset tool, policy or tools/ command, so every
+policy and tool can stand on it; and no policy imports tools/, so a policy loads without the commands built on
+it (read off the modules' own import statements)."""
 
 from __future__ import annotations
 

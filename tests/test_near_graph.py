@@ -1,5 +1,6 @@
-"""The far-goal layer (policies/near_graph): the graph's shortest paths on data whose answer is known, a subgoal
-chain that reaches a goal no single window holds, save -> load -> plan from the checkpoint alone, and the errors."""
+"""The far-goal layer (policies/near_graph): the graph's shortest paths on data whose answer is known, a
+subgoal chain that reaches a goal no single window holds, save -> load -> plan from the checkpoint alone, and
+the errors."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import tiny_config
+from helpers import TINY_TRAIN_FLAGS, tiny_config
 
 from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.core.errors import CheckpointError, ConfigError
@@ -25,7 +26,7 @@ BIN = Path(sys.executable).parent
 
 
 def _episodes(*runs: list[tuple[float, int]]) -> tuple[np.ndarray, np.ndarray]:
-    """Episodes of a 1-D object given as (value, frames spent there) runs -> frame values (F, 1), episode starts."""
+    """1-D object episodes as runs of (value, frames spent there) -> frame values (F, 1), episode starts."""
     values, starts, at = [], [], 0
     for episode in runs:
         frames = [v for v, n in episode for _ in range(n)]
@@ -35,8 +36,8 @@ def _episodes(*runs: list[tuple[float, int]]) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(values, dtype=np.float32)[:, None], np.asarray(starts)
 
 
-# 0 -> 1 -> 2 -> 3 (10 steps each), 3 -> 4 -> 5, a slow 1 -> 2 (20 steps: the edge's mean is 15), and a direct but
-# slower 0 -> 5 (100 steps). Shortest 0 -> 5: 10 + 15 + 10 + 10 + 10 = 55 through 1, 2, 3, 4.
+# 0 -> 1 -> 2 -> 3 (10 steps each), 3 -> 4 -> 5, a slow 1 -> 2 (20 steps: the edge's mean is 15), and a direct
+# but slower 0 -> 5 (100 steps). Shortest 0 -> 5: 10 + 15 + 10 + 10 + 10 = 55 through 1, 2, 3, 4.
 KNOWN = _episodes(
     [(0, 10), (1, 10), (2, 10), (3, 10)],
     [(3, 10), (4, 10), (5, 5)],
@@ -70,9 +71,10 @@ def test_dijkstra_cost_to_go_and_subgoals_along_the_shortest_path(known_graph):
     assert g.subgoal(0, 5, reach=5) == (1, 55)  # the first hop is longer than the reach: still the next node
     assert g.subgoal(0, 5, reach=60) == (GOAL, 55)  # the goal is within reach: plan toward it directly
     assert g.subgoal(5, 0, reach=25)[0] == GOAL  # no path back to 0 in the data: NEaR gets the goal as it is
-    # only configurations the data rests in: 2 (5.5 frames a visit) is passed by, 1 is the last resting one in reach
+    # only configurations the data rests in: 2 (5.5 frames a visit) is passed by, 1 is the last such in reach
     assert g.subgoal(0, 5, reach=25, min_dwell=8) == (1, 55)
-    assert g.subgoal(1, 5, reach=5, min_dwell=12) == (GOAL, 45)  # none rests long enough before the goal: the goal
+    # none rests long enough before the goal: the goal
+    assert g.subgoal(1, 5, reach=5, min_dwell=12) == (GOAL, 45)
     # snapping: a value in a known cell, and one in an unseen cell (nearest node, in cells)
     assert g.node_of(np.array([[2.2], [7.0]], dtype=np.float32)).tolist() == [2, 5]
 
@@ -85,8 +87,20 @@ def test_graph_survives_its_tensors(known_graph):
 
 def _graph_config(**kw) -> NEaRGraphConfig:
     base = tiny_config().__dict__.copy()
-    keep = {k: base[k] for k in ("device", "horizon", "state_stride", "dim_model", "n_layers", "n_heads",
-                                 "dim_feedforward", "inverse_dynamics_hidden_dims", "n_action_steps")}  # fmt: skip
+    keep = {
+        k: base[k]
+        for k in (
+            "device",
+            "horizon",
+            "state_stride",
+            "dim_model",
+            "n_layers",
+            "n_heads",
+            "dim_feedforward",
+            "inverse_dynamics_hidden_dims",
+            "n_action_steps",
+        )
+    }
     return NEaRGraphConfig(**keep, goal_groups=["objects"], **kw)
 
 
@@ -106,7 +120,10 @@ def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
     cfg = policy.config
     assert cfg.type == "near_graph" and cfg.goal_dims == [19, 20, 21]  # cube-single's cube position
     assert cfg.graph_cell_sizes == [0.4, 0.4, 0.4]  # OGBench's success radius of a cube, in observation units
-    assert cfg.graph_num_nodes == len(policy.graph_cells) > 1 and cfg.graph_num_edges == len(policy.graph_edges) > 1
+    assert (
+        cfg.graph_num_nodes == len(policy.graph_cells) > 1
+        and cfg.graph_num_edges == len(policy.graph_edges) > 1
+    )
     # every training frame snaps to its own cell's node
     frames = policy.memory.states[:, cfg.goal_dims].numpy()
     nodes = policy.graph.node_of(frames)
@@ -115,7 +132,7 @@ def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
 
 
 def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
-    """A controller that reaches whatever the layer hands it, within the reach, gets to a goal far beyond it."""
+    """A controller that reaches whatever the layer hands it within the reach gets to a goal far beyond it."""
     policy, _, _ = graph_policy
     graph, dims, reach = policy.graph, policy.config.goal_dims, policy.config.graph_reach_steps
     start_frame = 0
@@ -134,8 +151,10 @@ def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
         if sub == GOAL:
             break
         here = int(info["node"][0])
-        assert graph.to_goal(goal_node)[0][sub] < graph.to_goal(goal_node)[0][here]  # always closer to the goal
-        assert torch.equal(target[:, dims], torch.as_tensor(graph.node_goals[sub])[None])  # a real frame's objects
+        cost_to_go = graph.to_goal(goal_node)[0]
+        assert cost_to_go[sub] < cost_to_go[here]  # always closer to the goal
+        # a real frame's objects
+        assert torch.equal(target[:, dims], torch.as_tensor(graph.node_goals[sub])[None])
         hops.append(sub)
         state[:, dims] = target[:, dims]  # the controller reaches its subgoal
     assert sub == GOAL and len(hops) >= 3  # several subgoals, then the goal itself is within reach
@@ -165,8 +184,10 @@ def test_save_load_plans_from_the_checkpoint_alone(graph_policy, tmp_path):
             actions.append(torch.stack([po(p.select_action(pr(dict(raw)))) for _ in range(3)]))
         assert {"node", "goal_node", "subgoal_node", "cost_to_go"} <= set(p.plan_log[0])
     assert torch.equal(actions[0], actions[1])
-    assert loaded.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist() == \
-        policy.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()  # fmt: skip
+    assert (
+        loaded.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()
+        == policy.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()
+    )
 
 
 def test_a_near_graph_config_without_its_graph_or_goal_dims_names_the_fix(tiny_dataset):
@@ -178,7 +199,9 @@ def test_a_near_graph_config_without_its_graph_or_goal_dims_names_the_fix(tiny_d
     with pytest.raises(ConfigError, match="lerobot-near-graph --policy_path"):
         NEaRGraphPolicy(cfg)  # no graph in the config, no dataset to read one off
     ds, _ = tiny_dataset
-    whole = NEaRGraphConfig(**{k: getattr(cfg, k) for k in ("horizon", "state_stride", "dim_model", "n_heads")})
+    whole = NEaRGraphConfig(
+        **{k: getattr(cfg, k) for k in ("horizon", "state_stride", "dim_model", "n_heads")}
+    )
     with pytest.raises(ConfigError, match="clamps every dim"):
         make_policy(whole, ds_meta=ds.meta)
 
@@ -186,14 +209,18 @@ def test_a_near_graph_config_without_its_graph_or_goal_dims_names_the_fix(tiny_d
 def _features():
     from lerobot.configs.types import FeatureType, PolicyFeature
 
-    return ({"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(28,)),
-             "observation.goal": PolicyFeature(type=FeatureType.STATE, shape=(28,))},
-            {"action": PolicyFeature(type=FeatureType.ACTION, shape=(5,))})  # fmt: skip
+    return (
+        {
+            "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(28,)),
+            "observation.goal": PolicyFeature(type=FeatureType.STATE, shape=(28,)),
+        },
+        {"action": PolicyFeature(type=FeatureType.ACTION, shape=(5,))},
+    )
 
 
 @pytest.fixture(scope="module")
 def near_checkpoint(tiny_dataset, tmp_path_factory):
-    """A (briefly trained) NEaR checkpoint folder, as lerobot-train writes one: weights, config, processors."""
+    """A briefly trained NEaR checkpoint folder, as lerobot-train writes one: weights, config, processors."""
     from helpers import make_tiny_policy, train
 
     ds, _ = tiny_dataset
@@ -206,12 +233,18 @@ def near_checkpoint(tiny_dataset, tmp_path_factory):
     return folder
 
 
-def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(near_checkpoint, tiny_dataset, tmp_path):
+def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
+    near_checkpoint, tiny_dataset, tmp_path
+):
     ds, _ = tiny_dataset
     out = tmp_path / "graph"
     summary = build_graph_checkpoint(
-        BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(ds.root), output_dir=str(out),
-                         graph_reach_steps=40.0)  # fmt: skip
+        BuildGraphConfig(
+            policy_path=str(near_checkpoint),
+            dataset_root=str(ds.root),
+            output_dir=str(out),
+            graph_reach_steps=40.0,
+        )
     )
     assert summary["nodes"] > 1 and summary["frames"] == ds.meta.total_frames
     config = json.loads((out / "config.json").read_text())
@@ -219,7 +252,9 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
     from safetensors.torch import load_file
 
     near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
-    assert set(graph) - set(near) == {f"graph_{k}" for k in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")}
+    assert set(graph) - set(near) == {
+        f"graph_{k}" for k in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")
+    }
     assert all(torch.equal(near[k], graph[k]) for k in near)  # NEaR's weights, unchanged
 
     # nothing is replaced unasked, and only a near_graph folder is replaced
@@ -231,13 +266,18 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
         build_graph_checkpoint(again)
     # a near_graph folder as input, and another dataset than the checkpoint's
     with pytest.raises(CheckpointError, match="takes a 'near' one"):
-        build_graph_checkpoint(BuildGraphConfig(policy_path=str(out), dataset_root=str(ds.root), output_dir=str(tmp_path / "x")))
+        build_graph_checkpoint(
+            BuildGraphConfig(policy_path=str(out), dataset_root=str(ds.root), output_dir=str(tmp_path / "x"))
+        )
     from helpers import write_dataset
 
     other, _ = write_dataset(tmp_path / "other", n_episodes=2, length=40, seed=9, repo_id="local/other")
     with pytest.raises(ConfigError, match="is not the dataset"):
-        build_graph_checkpoint(BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(other.root),
-                                                output_dir=str(tmp_path / "y")))  # fmt: skip
+        build_graph_checkpoint(
+            BuildGraphConfig(
+                policy_path=str(near_checkpoint), dataset_root=str(other.root), output_dir=str(tmp_path / "y")
+            )
+        )
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
     # a config.json that promises a graph its weights do not hold
@@ -253,35 +293,85 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
 
 
 @pytest.mark.slow
-def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds_one(near_checkpoint, tiny_dataset, tmp_path):
+def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds_one(
+    near_checkpoint, tiny_dataset, tmp_path
+):
     ds, _ = tiny_dataset
     out = tmp_path / "graph"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
-    build = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}",
-                            f"--dataset_root={ds.root}", f"--output_dir={out}"],
-                           capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    build = subprocess.run(
+        [
+            str(BIN / "lerobot-near-graph"),
+            f"--policy_path={near_checkpoint}",
+            f"--dataset_root={ds.root}",
+            f"--output_dir={out}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert build.returncode == 0, build.stderr[-3000:]
     assert json.loads(build.stdout.strip().splitlines()[-1])["output_dir"] == str(out)
-    run = subprocess.run([str(BIN / "lerobot-eval"), f"--policy.path={out}", "--policy.device=cpu", "--env.type=ogbench",
-                          "--env.task=cube-single-v0", "--env.task_ids=[1]", "--env.episode_length=12",
-                          "--env.render_goal=false", "--env.video=false", "--eval.n_episodes=1", "--eval.batch_size=1",
-                          f"--output_dir={tmp_path / 'eval'}"], capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    run = subprocess.run(
+        [
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={out}",
+            "--policy.device=cpu",
+            "--env.type=ogbench",
+            "--env.task=cube-single-v0",
+            "--env.task_ids=[1]",
+            "--env.episode_length=12",
+            "--env.render_goal=false",
+            "--env.video=false",
+            "--eval.n_episodes=1",
+            "--eval.batch_size=1",
+            f"--output_dir={tmp_path / 'eval'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     # lerobot-train builds the graph itself from the training dataset, and the checkpoint it saves holds it
-    train = subprocess.run([str(BIN / "lerobot-train"), "--policy.type=near_graph", "--policy.goal_groups=[objects]",
-                            "--policy.device=cpu", "--policy.horizon=6", "--policy.state_stride=2", "--policy.dim_model=32",
-                            "--policy.n_layers=1", "--policy.n_heads=2", "--policy.dim_feedforward=64",
-                            "--policy.n_action_steps=2", "--policy.push_to_hub=false", "--dataset.repo_id=local/near_tiny",
-                            f"--dataset.root={ds.root}", "--steps=2", "--batch_size=8", "--num_workers=0", "--save_freq=2",
-                            "--wandb.enable=false", f"--output_dir={tmp_path / 'train'}"],
-                           capture_output=True, text=True, timeout=600, env=env)  # fmt: skip
+    train = subprocess.run(
+        [
+            str(BIN / "lerobot-train"),
+            "--policy.type=near_graph",
+            "--policy.goal_groups=[objects]",
+            "--policy.device=cpu",
+            *TINY_TRAIN_FLAGS,
+            "--policy.n_action_steps=2",
+            "--policy.push_to_hub=false",
+            "--dataset.repo_id=local/near_tiny",
+            f"--dataset.root={ds.root}",
+            "--steps=2",
+            "--batch_size=8",
+            "--num_workers=0",
+            "--save_freq=2",
+            "--wandb.enable=false",
+            f"--output_dir={tmp_path / 'train'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert train.returncode == 0, train.stderr[-3000:]
-    saved = json.loads((tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    saved = json.loads(
+        (tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text()
+    )
     assert saved["type"] == "near_graph" and saved["graph_num_nodes"] > 1
-    missing = subprocess.run([str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
-                             capture_output=True, text=True, timeout=300, env=env)  # fmt: skip
+    missing = subprocess.run(
+        [str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert missing.returncode != 0 and "--dataset_root" in missing.stderr and "--output_dir" in missing.stderr
 
 
@@ -301,6 +391,9 @@ def test_the_go_no_go_also_counts_a_subgoal_reached_within_a_cell():
     from benchmarks.far_goal import subgoal_reach
 
     cells = np.array([[0, 0], [5, 5], [6, 4], [9, 9]])
-    log = [{"node": torch.tensor([0]), "subgoal_node": torch.tensor([1])}, {"node": torch.tensor([2]), "subgoal_node": torch.tensor([3])}]
+    log = [
+        {"node": torch.tensor([0]), "subgoal_node": torch.tensor([1])},
+        {"node": torch.tensor([2]), "subgoal_node": torch.tensor([3])},
+    ]
     assert subgoal_reach(log, 0, 2) == (2, 0)
     assert subgoal_reach(log, 0, 2, cells) == (2, 1)  # node 2 is one cell from subgoal 1 on every dim

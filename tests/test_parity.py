@@ -74,12 +74,15 @@ def _load(pairs, fixture: dict, tag: str) -> list:
             assert value.shape == tensor.shape, key
             tensor.copy_(value)
     n_params = sum(1 for k in fixture if k.startswith(f"{tag}/params/"))
-    assert len({key for _, key, _ in pairs}) == n_params  # every reference weight has its counterpart, no other
+    # every reference weight has its counterpart, no other
+    assert len({key for _, key, _ in pairs}) == n_params
     return pairs
 
 
 def _batch(fixture: dict) -> dict[str, torch.Tensor]:
-    return {k.removeprefix("batch/"): torch.as_tensor(v) for k, v in fixture.items() if k.startswith("batch/")}
+    return {
+        k.removeprefix("batch/"): torch.as_tensor(v) for k, v in fixture.items() if k.startswith("batch/")
+    }
 
 
 def _assert_grads_match(pairs, fixture: dict, tag: str) -> None:
@@ -88,7 +91,9 @@ def _assert_grads_match(pairs, fixture: dict, tag: str) -> None:
             continue  # target critics: no gradient in either
         expected = torch.as_tensor(convert(fixture[f"{tag}/grads/{key}"]))
         got = tensor.grad if tensor.grad is not None else torch.zeros_like(tensor)
-        assert torch.allclose(got, expected, rtol=1e-4, atol=1e-6), f"{key}: max diff {(got - expected).abs().max()}"
+        assert torch.allclose(got, expected, rtol=1e-4, atol=1e-6), (
+            f"{key}: max diff {(got - expected).abs().max()}"
+        )
 
 
 def test_gcbc_loss_and_gradients_match_ogbench(fixture):
@@ -109,8 +114,15 @@ def _gciql_terms(fixture: dict, alpha: float, **overrides):
     policy = GCIQLPolicy(cfg)
     pairs = _load(_pairs_gciql(policy), fixture, tag)
     b = _batch(fixture)
-    per_sample, logs = policy.loss_terms(b["observations"], b["actions"], b["next_observations"], b["value_goals"],
-                                         b["actor_goals"], b["rewards"], b["masks"])  # fmt: skip
+    per_sample, logs = policy.loss_terms(
+        b["observations"],
+        b["actions"],
+        b["next_observations"],
+        b["value_goals"],
+        b["actor_goals"],
+        b["rewards"],
+        b["masks"],
+    )
     return tag, policy, pairs, per_sample.mean(), logs
 
 
@@ -133,8 +145,9 @@ def test_a_perturbed_loss_term_is_caught(fixture, perturbed):
 
 @pytest.mark.parametrize("mix", ["value", "actor"])
 def test_relabelled_goals_are_distributed_as_ogbench_draws_them(fixture, mix):
-    """The same episodes, every frame drawn as often as in the fixture: the share of current / later-in-episode
-    / other goals and the later goals' offsets match OGBench's GCDataset.sample_goals within sampling noise."""
+    """The same episodes, every frame drawn as often as in the fixture: the share of current /
+    later-in-episode / other goals and the later goals' offsets match OGBench's GCDataset.sample_goals within
+    sampling noise."""
     from lerobot_near.core.state_memory import StateMemory
     from lerobot_near.policies.ogbench_common.goal_relabeling import GoalRelabeler
 

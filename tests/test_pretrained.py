@@ -48,8 +48,13 @@ def test_shipped_checkpoint_loads_by_hub_id_offline(tmp_path):
         "print(json.dumps(actions_at(sys.argv[1], fixture['observations'], seed=fixture['seed'])))"
     )
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HUB_CACHE": str(tmp_path / "hf_cache")}
-    out = subprocess.run([sys.executable, "-c", code, f"lerobot-near/{name}"], capture_output=True, text=True,
-                         env=env, timeout=300)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code, f"lerobot-near/{name}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     from_hub = torch.tensor(json.loads(out.stdout.strip().splitlines()[-1]))
     expected = torch.tensor(json.loads((GOLDEN / f"{name}.json").read_text())["actions"])

@@ -16,11 +16,16 @@ from lerobot_near.policies.near.modeling_near import NEaRPolicy
 from lerobot_near.tools import release
 
 RELEASE_FILES = {
-    "README.md", "config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json",
+    "README.md",
+    "config.json",
+    "model.safetensors",
+    "train_config.json",
+    "policy_preprocessor.json",
     "policy_preprocessor_step_4_normalizer_processor.safetensors",
-    "policy_preprocessor_step_5_goal_normalizer.safetensors", "policy_postprocessor.json",
+    "policy_preprocessor_step_5_goal_normalizer.safetensors",
+    "policy_postprocessor.json",
     "policy_postprocessor_step_0_unnormalizer_processor.safetensors",
-}  # fmt: skip
+}
 
 
 @pytest.fixture(scope="module")
@@ -39,11 +44,23 @@ def checkpoint(tiny_dataset, tmp_path_factory):
 
 
 RESULT = {
-    "method": "near", "dataset": "play", "seed": 0, "steps": 30, "batch_size": 64, "budget": "cpu-1h",
-    "final": {"episodes_per_task": 50, "per_task": {"1": 96.0, "2": 90.0, "3": 88.0, "4": 70.0, "5": 62.0}, "overall": 81.2},
-    "machine": {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "avx512_bf16"]}, "threads": 1, "use_amp": True,
-    "train_wall_s": 3600.0, "revision": "0123abcd",
-}  # fmt: skip
+    "method": "near",
+    "dataset": "play",
+    "seed": 0,
+    "steps": 30,
+    "batch_size": 64,
+    "budget": "cpu-1h",
+    "final": {
+        "episodes_per_task": 50,
+        "per_task": {"1": 96.0, "2": 90.0, "3": 88.0, "4": 70.0, "5": 62.0},
+        "overall": 81.2,
+    },
+    "machine": {"cpu_model": "AMD EPYC", "cpu_flags": ["avx2", "avx512_bf16"]},
+    "threads": 1,
+    "use_amp": True,
+    "train_wall_s": 3600.0,
+    "revision": "0123abcd",
+}
 
 
 def policy_config(folder):
@@ -60,14 +77,21 @@ def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint
     result_path.write_text(json.dumps(RESULT))
     dest = tmp_path / "near-cube-single-play"
     golden = tmp_path / "golden.json"
-    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), result_path=str(result_path),
-                                                output_dir=str(dest), golden_path=str(golden)))  # fmt: skip
+    release.build_release(
+        release.ReleaseConfig(
+            policy_path=str(checkpoint),
+            result_path=str(result_path),
+            output_dir=str(dest),
+            golden_path=str(golden),
+        )
+    )
     assert {f.name for f in dest.iterdir()} == RELEASE_FILES
     config = json.loads((dest / "config.json").read_text())
     assert config["use_ema"] is False and config["use_amp"] is False
     assert config["device"] is None  # no fixed device: loaded on a GPU machine it goes to the GPU
     assert not any(k.startswith("ema") for k in NEaRPolicy.from_pretrained(dest).state_dict())
-    assert (dest / "model.safetensors").stat().st_size < 0.6 * (checkpoint / "model.safetensors").stat().st_size
+    released, trained = ((d / "model.safetensors").stat().st_size for d in (dest, checkpoint))
+    assert released < 0.6 * trained
     # same actions as the checkpoint (which acts with its EMA weights), at the same observations and seed
     fixture = json.loads(golden.read_text())
     assert len(fixture["observations"]) == 5 and fixture["seed"] == 0
@@ -93,7 +117,9 @@ def test_release_replaces_only_a_release_folder(checkpoint, tmp_path):
     release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
     with pytest.raises(OutputExistsError, match="--overwrite=true"):
         release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
-    release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest), overwrite=True))
+    release.build_release(
+        release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest), overwrite=True)
+    )
 
 
 def test_push_uploads_the_release_folder_as_it_is(checkpoint, tmp_path, monkeypatch):
@@ -102,7 +128,9 @@ def test_push_uploads_the_release_folder_as_it_is(checkpoint, tmp_path, monkeypa
     dest = tmp_path / "rel"
     release.build_release(release.ReleaseConfig(policy_path=str(checkpoint), output_dir=str(dest)))
     calls = []
-    monkeypatch.setattr(huggingface_hub.HfApi, "create_repo", lambda self, repo_id, **kw: SimpleNamespace(repo_id=repo_id))
+    monkeypatch.setattr(
+        huggingface_hub.HfApi, "create_repo", lambda self, repo_id, **kw: SimpleNamespace(repo_id=repo_id)
+    )
 
     def upload_folder(self, *, repo_id, folder_path, **kwargs):
         calls.append((repo_id, sorted(p.name for p in Path(folder_path).iterdir())))

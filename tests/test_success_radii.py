@@ -1,5 +1,5 @@
-"""OGBench's success radii in observation units (envs/layout.py), object by object, against OGBench's own success
-test: the far-goal graph grids each goal dim by them (policies/near_graph)."""
+"""OGBench's success radii in observation units (envs/layout.py), object by object, against OGBench's own
+success test: the far-goal graph grids each goal dim by them (policies/near_graph)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from lerobot_near.envs.ogbench import describe, make_ogbench
 
 @pytest.mark.parametrize("env", ["cube-double-v0", "scene-v0"])
 def test_object_groups_and_radii_agree_with_ogbench_success_test(env):
-    """Objects moved just inside and just outside 0.04 m of their targets: our per-group test in observation units
-    says what OGBench's ``_compute_successes`` says, object by object."""
+    """Objects moved just inside and just outside 0.04 m of their targets: our per-group test in observation
+    units says what OGBench's ``_compute_successes`` says, object by object."""
     spec = describe(env)
     groups = goal_object_groups(spec.state_names, ["objects"])
     assert sorted(d for _, dims in groups for d in dims) == sorted(spec.goal_dims)
@@ -27,7 +27,8 @@ def test_object_groups_and_radii_agree_with_ogbench_success_test(env):
         inside, outside = 0.038, 0.042
         for i in range(u._num_cubes):
             target = u._data.mocap_pos[u._cube_target_mocap_ids[i]]
-            u._data.joint(f"object_joint_{i}").qpos[:3] = target + np.array([inside if i % 2 == 0 else outside, 0, 0])
+            shift = inside if i % 2 == 0 else outside
+            u._data.joint(f"object_joint_{i}").qpos[:3] = target + np.array([shift, 0, 0])
         if hasattr(u, "_drawer_center"):
             u._data.joint("drawer_slide").qpos[0] = u._target_drawer_pos + inside
             u._data.joint("window_slide").qpos[0] = u._target_window_pos + outside

@@ -1,4 +1,4 @@
-"""``lerobot-near-collect``: regenerate OGBench's manipulation datasets with its own scripted oracles, offline.
+"""``lerobot-near-collect``: regenerate OGBench's manipulation datasets offline with its own scripted oracles.
 
 Follows OGBench's ``data_gen_scripts/generate_manipspace.py`` as run by its ``commands.sh`` for the
 state-based ``{cube-single,cube-double,cube-triple,scene,puzzle-3x3,puzzle-4x4}-{play,noisy}-v0``: the env in
@@ -10,8 +10,8 @@ state-based ``{cube-single,cube-double,cube-triple,scene,puzzle-3x3,puzzle-4x4}-
 * ``noisy``: the ``*MarkovOracle`` (``min_norm=0.4``), per-episode noise level xi ~ U(0, 0.1) with Gaussian
   action noise std (xi, xi, xi, 3xi, 10xi), and a uniform random action with probability 0.1 (0.2 for puzzle).
 * cube: the stacking probability is drawn per episode (``P_STACK``); scene: cube/button/drawer/window oracles
-  (scene's Markov cube oracle gets ``max_step=100`` as OGBench passes it), and an episode whose cube leaves the
-  table's visible part is redone (OGBench's health check); puzzle: button oracles with
+  (scene's Markov cube oracle gets ``max_step=100`` as OGBench passes it), and an episode whose cube leaves
+  the table's visible part is redone (OGBench's health check); puzzle: button oracles with
   ``gripper_always_closed=True``. Envs with buttons also store ``button_states``.
 
 OGBench never seeds its generator, so two runs differ. Here every random source (the env's reset seed, the
@@ -52,8 +52,13 @@ PROTOCOLS = {
 # commands.sh passes --p_random_action=0.2 for puzzle-*-noisy (0.1 for cube and scene).
 P_RANDOM_ACTION = {("puzzle", "noisy"): 0.2}
 # generate_manipspace.py's per-episode stacking probability U(lo, hi), by number of cubes; 0.5 otherwise.
-P_STACK = {"single": (0.0, 0.0), "double": (0.0, 0.25), "triple": (0.05, 0.35), "quadruple": (0.1, 0.5),
-           "octuple": (0.0, 0.35)}  # fmt: skip
+P_STACK = {
+    "single": (0.0, 0.0),
+    "double": (0.0, 0.25),
+    "triple": (0.05, 0.35),
+    "quadruple": (0.1, 0.5),
+    "octuple": (0.0, 0.35),
+}
 SPLITS = {"train": 0, "val": 1}
 MAX_HEALTH_RETRIES = 100  # scene episodes redone before giving up (OGBench retries forever)
 
@@ -70,8 +75,8 @@ def p_stack_range(env_id: str) -> tuple[float, float]:
 
 @dataclass
 class CollectConfig:
-    # OGBench state-based manipulation env: cube-single, cube-double, cube-triple, scene, puzzle-3x3, puzzle-4x4
-    # (an env id such as cube-double-v0 works too).
+    # OGBench state-based manipulation env: cube-single, cube-double, cube-triple, scene, puzzle-3x3,
+    # puzzle-4x4 (an env id such as cube-double-v0 works too).
     env: str = "cube-single"
     # 'play' (plan oracles, correlated noise) or 'noisy' (Markov oracles, Gaussian noise, random actions).
     dataset_type: str = "play"
@@ -142,7 +147,7 @@ _worker: dict = {}
 
 
 def make_oracles(env, env_id: str, proto: dict) -> dict:
-    """generate_manipspace.py's oracles, keyed by the subtask type ``info['privileged/target_task']`` names."""
+    """generate_manipspace.py's oracles, keyed by the subtask type ``info['privileged/target_task']``."""
     from ogbench.manipspace.oracles.markov.button_markov import ButtonMarkovOracle
     from ogbench.manipspace.oracles.markov.cube_markov import CubeMarkovOracle
     from ogbench.manipspace.oracles.markov.drawer_markov import DrawerMarkovOracle
@@ -196,9 +201,12 @@ def _make_env_and_oracles(env_id: str, proto: dict, episode_length: int):
 
 def _init_worker(env_id: str, proto: dict, episode_length: int, seed: int, layout: NpzLayout) -> None:
     _worker.update(
-        env_oracles=_make_env_and_oracles(env_id, proto, episode_length), env_id=env_id, proto=proto, seed=seed,
+        env_oracles=_make_env_and_oracles(env_id, proto, episode_length),
+        env_id=env_id,
+        proto=proto,
+        seed=seed,
         layout=layout,
-    )  # fmt: skip
+    )
 
 
 def _episode_task(job: tuple[str, int]) -> tuple[dict[str, np.ndarray], int]:
@@ -217,7 +225,9 @@ def is_healthy_scene_episode(qpos: np.ndarray) -> bool:
     return not (too_right or too_left)
 
 
-def collect_episode(env, oracles, env_id: str, proto: dict, layout: NpzLayout, seed: int, split: str, ep_idx: int):
+def collect_episode(
+    env, oracles, env_id: str, proto: dict, layout: NpzLayout, seed: int, split: str, ep_idx: int
+):
     """Roll out one episode as generate_manipspace.py does; return (npz rows, number of finished subtasks).
 
     A scene episode that fails the health check is redone from fresh seeds (attempt k uses the spawn key
@@ -228,11 +238,17 @@ def collect_episode(env, oracles, env_id: str, proto: dict, layout: NpzLayout, s
     try:
         for attempt in range(MAX_HEALTH_RETRIES + 1):
             key = (SPLITS[split], ep_idx) if attempt == 0 else (SPLITS[split], ep_idx, attempt)
-            rows, segments = _rollout(env, oracles, env_id, proto, layout, np.random.SeedSequence(seed, spawn_key=key))
+            rows, segments = _rollout(
+                env, oracles, env_id, proto, layout, np.random.SeedSequence(seed, spawn_key=key)
+            )
             if env_family(env_id) != "scene" or is_healthy_scene_episode(rows["qpos"]):
                 return rows, segments
-            logger.info("%s episode %d attempt %d failed the scene health check; redoing it", split, ep_idx, attempt)
-        raise RuntimeError(f"{split} episode {ep_idx}: {MAX_HEALTH_RETRIES + 1} attempts failed the health check")
+            logger.info(
+                "%s episode %d attempt %d failed the scene health check; redoing it", split, ep_idx, attempt
+            )
+        raise RuntimeError(
+            f"{split} episode {ep_idx}: {MAX_HEALTH_RETRIES + 1} attempts failed the health check"
+        )
     finally:
         np.random.set_state(saved_global)
 
@@ -240,7 +256,8 @@ def collect_episode(env, oracles, env_id: str, proto: dict, layout: NpzLayout, s
 def _rollout(env, oracles, env_id: str, proto: dict, layout: NpzLayout, seed_seq: np.random.SeedSequence):
     seeds = seed_seq.generate_state(4)
     np.random.seed(seeds[1])  # the oracles' keyframe and noise draws, and ogbench's own np.random calls
-    rng = np.random.default_rng(seeds[2])  # this loop's draws (p_stack, xi, random-action coin, Gaussian noise)
+    # this loop's draws (p_stack, xi, random-action coin, Gaussian noise)
+    rng = np.random.default_rng(seeds[2])
     # ManipSpaceEnv.action_space is a property that builds a fresh, entropy-seeded Box on every access,
     # so seeding env.action_space does nothing: keep one Box and seed that (same uniform [-1, 1]^5 draw).
     random_action_space = env.action_space
@@ -302,15 +319,23 @@ def _run_jobs(cfg: CollectConfig, jobs: list[tuple[str, int]], layout: NpzLayout
         return list(tqdm(pool.imap(_episode_task, jobs), total=len(jobs), desc=desc, unit="ep"))
 
 
-def dataset_summary(arrays: dict[str, np.ndarray], layout: NpzLayout, segments: list[int] | None = None) -> dict:
-    """Numbers for comparing play and noisy: subtasks/episode, action std, how far the cubes go, button presses."""
+def dataset_summary(
+    arrays: dict[str, np.ndarray], layout: NpzLayout, segments: list[int] | None = None
+) -> dict:
+    """Numbers to compare play and noisy by: subtasks/episode, action std, cube travel, button presses."""
     bounds = episode_bounds(arrays["terminals"])
     summary = {
         "episodes": len(bounds),
         "rows": len(arrays["terminals"]),
         "action_std": arrays["actions"].astype(np.float64).std(axis=0).round(3).tolist(),
     }
-    cubes = sorted({group_of(n) for n in layout.state_names if group_of(n).startswith("cube") and group_of(n).endswith("_pos")})
+    cubes = sorted(
+        {
+            group_of(n)
+            for n in layout.state_names
+            if group_of(n).startswith("cube") and group_of(n).endswith("_pos")
+        }
+    )
     for cube_group in cubes:  # positions are scaled x10 in the observation: metres here
         cube = arrays["observations"][:, layout.state_dims(cube_group)].astype(np.float64) / 10.0
         travel = [np.linalg.norm(np.diff(cube[s:e], axis=0), axis=1).sum() for s, e in bounds]
@@ -384,7 +409,9 @@ def _collect_cli(cfg: CollectConfig) -> None:
             push_to_hub=cfg.push_to_hub,
         )
         # the datasets' folders are checked before collecting, so a taken --root costs seconds, not the run
-        check_outputs_free(output_roots(convert_cfg.repo_id, convert_cfg.root, convert_cfg.val), cfg.overwrite)
+        check_outputs_free(
+            output_roots(convert_cfg.repo_id, convert_cfg.root, convert_cfg.val), cfg.overwrite
+        )
     report = collect_dataset(cfg)
     print(json.dumps(report, indent=2))
     if convert_cfg is not None:

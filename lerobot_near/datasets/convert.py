@@ -53,7 +53,11 @@ ROBOT_TYPE = "ur5e_robotiq"
 def features_of(layout: NpzLayout) -> dict:
     """LeRobot features of one env's dataset, with a name for every dim."""
     return {
-        "observation.state": {"dtype": "float32", "shape": (layout.state_dim,), "names": list(layout.state_names)},
+        "observation.state": {
+            "dtype": "float32",
+            "shape": (layout.state_dim,),
+            "names": list(layout.state_names),
+        },
         "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
     }
 
@@ -120,7 +124,8 @@ def env_of_name(name: str) -> str:
     matches = [e for e in supported if name == e or name.startswith(e.rsplit("-", 1)[0] + "-")]
     if not matches:
         raise ConfigError(
-            f"cannot tell which OGBench env {name!r} holds data of; pass --env=<env id>, one of {', '.join(supported)}."
+            f"cannot tell which OGBench env {name!r} holds data of; pass --env=<env id>, "
+            f"one of {', '.join(supported)}."
         )
     return max(matches, key=len)
 
@@ -218,7 +223,12 @@ def _fast_state_only_writes(ds):
 
 
 def write_lerobot_dataset(
-    arrays: dict[str, np.ndarray], root: Path, repo_id: str, task: str, layout: NpzLayout, robot_type: str = ROBOT_TYPE
+    arrays: dict[str, np.ndarray],
+    root: Path,
+    repo_id: str,
+    task: str,
+    layout: NpzLayout,
+    robot_type: str = ROBOT_TYPE,
 ) -> None:
     """Write validated npz arrays as a LeRobotDataset at ``root`` (which must not exist yet)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -226,7 +236,12 @@ def write_lerobot_dataset(
     bounds = episode_bounds(arrays["terminals"])
     obs, act = arrays["observations"], arrays["actions"]
     ds = LeRobotDataset.create(
-        repo_id=repo_id, fps=FPS, features=features_of(layout), root=root, robot_type=robot_type, use_videos=False
+        repo_id=repo_id,
+        fps=FPS,
+        features=features_of(layout),
+        root=root,
+        robot_type=robot_type,
+        use_videos=False,
     )
     with _fast_state_only_writes(ds):
         for ep_idx, (start, end) in enumerate(tqdm(bounds, desc=f"convert {repo_id}", unit="ep")):
@@ -380,9 +395,16 @@ def convert_dataset(cfg: ConvertConfig) -> dict:
     else:
         npz_path = resolve_dataset_name(cfg.dataset_name, cfg.dataset_dir, cfg.download)
     report = convert_npz_to_lerobot(
-        npz_path, cfg.repo_id, cfg.root, val=cfg.val, task=cfg.task, env=cfg.env, robot_type=cfg.robot_type,
-        overwrite=cfg.overwrite, verify=cfg.verify,
-    )  # fmt: skip
+        npz_path,
+        cfg.repo_id,
+        cfg.root,
+        val=cfg.val,
+        task=cfg.task,
+        env=cfg.env,
+        robot_type=cfg.robot_type,
+        overwrite=cfg.overwrite,
+        verify=cfg.verify,
+    )
     if cfg.push_to_hub:
         for entry in report["datasets"]:
             push_lerobot_dataset(entry["repo_id"], entry["root"], private=cfg.private)

@@ -23,7 +23,8 @@ from lerobot_near.envs.layout import ACTION_NAMES, dims_of_groups
 
 @dataclass(frozen=True)
 class NpzLayout:
-    """The arrays of one OGBench env's npz: widths and dim names, read from the env (``envs.ogbench.describe``).
+    """The arrays of one OGBench env's npz: widths and dim names, read from the env
+    (``envs.ogbench.describe``).
 
     ``button_states`` (int64, one entry per button) is there for envs with buttons (scene, puzzle), as
     OGBench's ``generate_manipspace.py`` writes it.
@@ -67,12 +68,11 @@ class NpzLayout:
         return keys
 
     def state_dims(self, group: str) -> list[int]:
-        """Indices of the state dims named ``<group>.*`` (or exactly ``group``), e.g. ``cube_pos`` -> [19, 20, 21]."""
+        """Indices of the state dims named ``<group>.*`` or ``group``, e.g. ``cube_pos`` -> [19, 20, 21]."""
         return dims_of_groups(self.state_names, [group])
 
 
 ACTION_DIM = len(ACTION_NAMES)
-
 
 
 def val_path_for(train_path: str | Path) -> Path:
@@ -119,7 +119,11 @@ def validate_arrays(arrays: dict[str, np.ndarray], layout: NpzLayout, source: st
                 f"explicitly, e.g. .astype(np.{dtype.name}), if that is what you mean)."
             )
         if arr.shape != (num_rows, *trailing):
-            width = f" (the layout of {layout.env_id}; is this a dataset of another env?)" if key == "observations" else ""
+            width = (
+                f" (the layout of {layout.env_id}; is this a dataset of another env?)"
+                if key == "observations"
+                else ""
+            )
             raise DatasetFormatError(
                 f"{source}: '{key}' has shape {arr.shape}, expected {(num_rows, *trailing)} "
                 f"({num_rows} rows as in 'observations'){width}."

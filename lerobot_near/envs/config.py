@@ -103,7 +103,9 @@ class OGBenchEnvConfig(EnvConfig):
             "disable_env_checker": self.disable_env_checker,
         }
 
-    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+    def create_envs(
+        self, n_envs: int, use_async_envs: bool = False
+    ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """One vector env of `n_envs` copies per task id, like LeRobot's LIBERO suites.
 
         Sync: NEXT_STEP autoreset behind LeRobot's FreezeAfterEpisodeEnd, so a sub-env that finished early
@@ -123,6 +125,7 @@ class OGBenchEnvConfig(EnvConfig):
                 envs[task_id] = _LazyAsyncVectorEnv(fns, *spaces)
             else:
                 envs[task_id] = gym.vector.SyncVectorEnv(
-                    [freeze_after_episode_end(fn) for fn in fns], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+                    [freeze_after_episode_end(fn) for fn in fns],
+                    autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP,
                 )
         return {self.suite: envs}

@@ -23,11 +23,12 @@ _UR5E_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", 
 PROPRIO_NAMES: tuple[str, ...] = (
     *(f"joint_pos.{j}" for j in _UR5E_JOINTS),
     *(f"joint_vel.{j}" for j in _UR5E_JOINTS),
-    "effector_pos.x", "effector_pos.y", "effector_pos.z",  # (p - (0.425, 0, 0)) * 10
-    "effector_yaw.cos", "effector_yaw.sin",
+    *(f"effector_pos.{a}" for a in "xyz"),  # (p - (0.425, 0, 0)) * 10
+    "effector_yaw.cos",
+    "effector_yaw.sin",
     "gripper_opening",  # 0 = open, 3 = closed
     "gripper_contact",
-)  # fmt: skip
+)
 # Normalised deltas in [-1, 1]: x/y/z (x0.05 m), yaw (x0.3 rad), gripper closedness (x1).
 ACTION_NAMES: tuple[str, ...] = ("delta_x", "delta_y", "delta_z", "delta_yaw", "delta_gripper")
 
@@ -40,8 +41,9 @@ def _cube_names(prefix: str) -> list[str]:
     return [
         *(f"{prefix}_pos.{a}" for a in "xyz"),
         *(f"{prefix}_quat.{a}" for a in "wxyz"),
-        f"{prefix}_yaw.cos", f"{prefix}_yaw.sin",
-    ]  # fmt: skip
+        f"{prefix}_yaw.cos",
+        f"{prefix}_yaw.sin",
+    ]
 
 
 def state_names_of(env) -> list[str]:
@@ -74,7 +76,9 @@ def group_of(name: str) -> str:
     return name.split(".")[0]
 
 
-def dims_of_groups(state_names: list[str] | tuple[str, ...], groups: list[str] | tuple[str, ...]) -> list[int]:
+def dims_of_groups(
+    state_names: list[str] | tuple[str, ...], groups: list[str] | tuple[str, ...]
+) -> list[int]:
     """Indices of the dims in ``groups`` (``objects``: every object group a success test reads).
 
     Raises KeyError naming the groups that exist when one of ``groups`` matches nothing.
@@ -87,7 +91,9 @@ def dims_of_groups(state_names: list[str] | tuple[str, ...], groups: list[str] |
         else:
             picked = [i for i, n in enumerate(state_names) if group_of(n) == group]
         if not picked:
-            raise KeyError(f"no state dim belongs to group {group!r}; the groups are {available} (or {OBJECTS!r})")
+            raise KeyError(
+                f"no state dim belongs to group {group!r}; the groups are {available} (or {OBJECTS!r})"
+            )
         dims.update(picked)
     return sorted(dims)
 
@@ -97,10 +103,11 @@ def object_goal_dims(state_names: list[str] | tuple[str, ...]) -> list[int]:
     return dims_of_groups(state_names, [OBJECTS])
 
 
-# OGBench's success radii (``_compute_successes``: 0.04 m for a cube, the drawer and the window; a button's state
-# must match) in observation units: ``compute_observation`` scales positions from metres, cubes x10, the drawer x18,
-# the window x15. Those scalers are locals of that method, so they are written here; tests/test_success_radii.py checks
-# these radii against OGBench's own success test on a built env. A one-hot button state differs by sqrt(2) or 0.
+# OGBench's success radii (``_compute_successes``: 0.04 m for a cube, the drawer and the window; a button's
+# state must match) in observation units: ``compute_observation`` scales positions from metres, cubes x10, the
+# drawer x18, the window x15. Those scalers are locals of that method, so they are written here;
+# tests/test_success_radii.py checks these radii against OGBench's own success test on a built env. A one-hot
+# button state differs by sqrt(2) or 0.
 _SUCCESS_RADII: tuple[tuple[re.Pattern, float], ...] = (
     (re.compile(r"^cube(_\d+)?_pos$"), 0.04 * 10),
     (re.compile(r"^drawer_pos$"), 0.04 * 18),
@@ -114,12 +121,14 @@ def success_radius(group: str) -> float:
     for pattern, radius in _SUCCESS_RADII:
         if pattern.match(group):
             return radius
-    raise KeyError(f"{group!r} is not a group OGBench's success tests read (cube, button state, drawer, window)")
+    raise KeyError(
+        f"{group!r} is not a group OGBench's success tests read (cube, button state, drawer, window)"
+    )
 
 
 def distances_in_radii(a, b, groups: list[tuple[str, list[int]]]):
-    """(N, G): how far each object group of states ``a`` (N, D) is from ``b`` (N, D), in units of its success radius
-    (> 1: OGBench would not count it as at ``b``). numpy arrays or torch tensors."""
+    """(N, G): how far each object group of states ``a`` (N, D) is from ``b`` (N, D), in units of its success
+    radius (> 1: OGBench would not count it as at ``b``). numpy arrays or torch tensors."""
     columns = [((a[:, d] - b[:, d]) ** 2).sum(1) ** 0.5 / success_radius(g) for g, d in groups]
     return np.stack(columns, axis=1) if isinstance(a, np.ndarray) else torch.stack(columns, dim=1)
 
@@ -132,7 +141,9 @@ def goal_object_groups(
     expanded: list[str] = []
     for group in groups:
         if group == OBJECTS:
-            expanded += [g for g in dict.fromkeys(group_of(n) for n in state_names) if OBJECT_GOAL_GROUP.match(g)]
+            expanded += [
+                g for g in dict.fromkeys(group_of(n) for n in state_names) if OBJECT_GOAL_GROUP.match(g)
+            ]
         else:
             expanded.append(group)
     expanded = list(dict.fromkeys(expanded))

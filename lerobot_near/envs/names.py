@@ -25,8 +25,9 @@ class OGBenchTask:
     """A resolved `--env.task`: the OGBench env, and the name to hand to `make_env_and_datasets`."""
 
     env_id: str  # e.g. "cube-single-v0"
-    make_name: str  # a dataset-style name `ogbench.make_env_and_datasets` turns into that env (the same for all
-    # names of one env, so play/noisy/env names share one probe cache entry)
+    # a dataset-style name `ogbench.make_env_and_datasets` turns into that env (the same for all names of one
+    # env, so play/noisy/env names share one probe cache entry)
+    make_name: str
     oracle_rep: bool  # goal is OGBench's oracle representation (object positions only)
 
     @property

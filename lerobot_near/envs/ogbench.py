@@ -25,12 +25,12 @@ GYM_ID = "lerobot_near/OGBenchGoal-v0"
 
 @dataclass(frozen=True)
 class OGBenchSpec:
-    """One home for an OGBench env's facts, read from a built instance (dims differ per env, e.g. cube-double: 37).
+    """One home for an OGBench env's facts, read from a built instance (dims differ per env: cube-double 37).
 
     ``max_episode_steps`` is OGBench's eval horizon (its gym registration: cube-single 200, cube-double 500,
-    scene 750, puzzle 500); ``goal_dims`` the object dims its success test reads (``layout.object_goal_dims``);
-    ``qpos_dim``/``qvel_dim``/``num_buttons`` the widths of a collected dataset's ``qpos``, ``qvel`` and
-    ``button_states``.
+    scene 750, puzzle 500); ``goal_dims`` the object dims its success test reads
+    (``layout.object_goal_dims``); ``qpos_dim``/``qvel_dim``/``num_buttons`` the widths of a collected
+    dataset's ``qpos``, ``qvel`` and ``button_states``.
     """
 
     env_id: str
@@ -85,7 +85,7 @@ def _describe(resolved: OGBenchTask) -> OGBenchSpec:
 
 
 def envs_with_state_dim(width: int) -> list[str]:
-    """The supported OGBench envs whose states have ``width`` dims (for error messages: builds each env once)."""
+    """The supported OGBench envs with ``width``-dim states, for error messages (it builds each env once)."""
     from .names import supported_env_ids
 
     return [env_id for env_id in supported_env_ids() if describe(env_id).obs_dim == width]
@@ -122,7 +122,9 @@ class OGBenchGoalEnv(gym.Env):
         self._task = resolve_task(task)
         self._spec = ogbench_spec or describe(task)
         if task_id not in self._spec.task_ids:
-            raise ValueError(f"task_id {task_id} is not one of {self._task.env_id}'s tasks {self._spec.task_ids}.")
+            raise ValueError(
+                f"task_id {task_id} is not one of {self._task.env_id}'s tasks {self._spec.task_ids}."
+            )
         self.task_id = task_id
         # LeRobot reads these through env.call(...) and hands them to the policy as `task`.
         self.task = self.task_description = self._spec.task_names[task_id - 1]
@@ -142,7 +144,8 @@ class OGBenchGoalEnv(gym.Env):
         """The unwrapped OGBench env (built on demand), e.g. for tests or oracles."""
         if self._env is None:
             self._env = make_ogbench(self._task).unwrapped
-            self._env.reset(options={"task_id": self.task_id})  # compiles the model, so the renderer can exist
+            # the first reset compiles the model, so the renderer can exist
+            self._env.reset(options={"task_id": self.task_id})
         return self._env
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -6,9 +6,9 @@
 Episodes run through LeRobot's own ``rollout`` (the loop lerobot-eval uses) on the ``ogbench`` env; for each
 episode it keeps the success, the length and the policy's plan log (energy of every candidate t_g and noise
 draw, and the chosen t_g, at every replanning call) and, per object group of the goal (each cube, button, the
-drawer, the window), the first step it was within OGBench's success radius of the goal and whether it still was
-at the end, so a failed multi-object episode shows which part of the task was done. It writes ``episodes.json``
-and:
+drawer, the window), the first step it was within OGBench's success radius of the goal and whether it still
+was at the end, so a failed multi-object episode shows which part of the task was done. It writes
+``episodes.json`` and:
 - ``fig3_success_length_cdf.png``: empirical CDF of successful episode lengths (several runs overlaid by
   ``plot_success_length_cdf``, e.g. play- vs noisy-trained);
 - ``fig4_energy_over_goal_index.png``: energy over candidate t_g at a few replanning calls, mean and std over
@@ -74,7 +74,9 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     if not cfg.policy_path:
-        raise ConfigError("--policy_path is required: a NEaR checkpoint folder (…/pretrained_model) or a hub repo id.")
+        raise ConfigError(
+            "--policy_path is required: a NEaR checkpoint folder (…/pretrained_model) or a hub repo id."
+        )
     policy = load_policy(NEaRPolicy, cfg.policy_path)
     policy.config.device = cfg.device
     policy.to(cfg.device).eval()
@@ -106,7 +108,9 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
                 seed = cfg.seed + i
                 set_seed(seed)
                 with torch.no_grad():
-                    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed], return_observations=True)
+                    out = rollout(
+                        env, policy, env_pre, env_post, pre, post, seeds=[seed], return_observations=True
+                    )
                 done = out["done"][0]
                 episodes.append(
                     {
@@ -147,9 +151,9 @@ def run_diagnostics(cfg: DiagnoseConfig) -> dict:
 
 
 def object_progress(observations: dict, groups: list[tuple[str, list[int]]]) -> list[dict]:
-    """Per object group of one rollout (``rollout(..., return_observations=True)``'s raw states and goals, batch of
-    one): the first step it was within its success radius of the goal (None: never), whether it was at the end, and
-    its distance from the goal at the start and at its closest, in radii."""
+    """Per object group of one rollout (``rollout(..., return_observations=True)``'s raw states and goals,
+    batch of one): the first step it was within its success radius of the goal (None: never), whether it was
+    at the end, and its distance from the goal at the start and at its closest, in radii."""
     state, goal = observations[OBS_STATE][0], observations[OBS_GOAL][0]
     progress = []
     for (name, _), distance in zip(groups, distances_in_radii(state, goal, groups).T, strict=True):
@@ -184,7 +188,12 @@ def plot_success_length_cdf(results: list[dict], path: Path, max_steps: int = 20
         total = len(r["episodes"])
         steps = np.concatenate([[0], lengths, [max_steps]])
         frac = np.concatenate([[0], np.arange(1, len(lengths) + 1) / total, [len(lengths) / total]])
-        ax.step(steps, 100 * frac, where="post", label=f"{r['label']} ({100 * len(lengths) / total:.0f}% of {total})")
+        ax.step(
+            steps,
+            100 * frac,
+            where="post",
+            label=f"{r['label']} ({100 * len(lengths) / total:.0f}% of {total})",
+        )
     ax.set_xlabel("episode length of a success (env steps)")
     ax.set_ylabel("episodes solved within n steps (%)")
     ax.set_xlim(0, max_steps)
@@ -204,10 +213,12 @@ def _pick_episodes(result: dict, n: int) -> list[dict]:
 
 
 def plot_energy_over_goal_index(result: dict, path: Path, n_episodes: int = 3, n_calls: int = 4) -> None:
-    """Fig. 4: per replanning call, energy vs t_g (mean ± std over noise draws, min-shifted), chosen marked."""
+    """Fig. 4: energy vs t_g per replanning call (mean ± std over noise draws, min-shifted), chosen marked."""
     plt = _pyplot()
     episodes = _pick_episodes(result, n_episodes)
-    fig, axes = plt.subplots(1, max(len(episodes), 1), figsize=(4.2 * max(len(episodes), 1), 3.6), squeeze=False)
+    fig, axes = plt.subplots(
+        1, max(len(episodes), 1), figsize=(4.2 * max(len(episodes), 1), 3.6), squeeze=False
+    )
     for ax, ep in zip(axes[0], episodes, strict=False):
         plans = ep["plans"]
         picks = np.unique(np.linspace(0, len(plans) - 1, min(n_calls, len(plans))).round().astype(int))
@@ -225,11 +236,18 @@ def plot_energy_over_goal_index(result: dict, path: Path, n_episodes: int = 3, n
         ax.xaxis.set_major_locator(plt.MaxNLocator(integer=True))
         ax.set_xlabel("candidate goal index $t_g$")
         ax.set_ylabel("energy − min (mean ± std)")
-        ax.set_title(f"task {ep['task_id']}, {'success' if ep['success'] else 'failure'} in {ep['length']} steps", fontsize=9)
+        ax.set_title(
+            f"task {ep['task_id']}, {'success' if ep['success'] else 'failure'} in {ep['length']} steps",
+            fontsize=9,
+        )
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     n = result.get("samples_per_candidate", 1)
-    fig.suptitle(f"Fig. 4: energy over candidate goal indices ({result['label']}, N={n} draws per $t_g$; ★ = $t_g$ of the lowest-energy draw)", fontsize=10)
+    fig.suptitle(
+        f"Fig. 4: energy over candidate goal indices ({result['label']}, N={n} draws per $t_g$; "
+        "★ = $t_g$ of the lowest-energy draw)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -243,7 +261,12 @@ def plot_chosen_goal_index(result: dict, path: Path, n_episodes: int = 3) -> Non
         steps = [p["step"] for p in ep["plans"]]
         chosen = [p["chosen_goal_index"] for p in ep["plans"]]
         outcome = "success" if ep["success"] else "failure"
-        ax.step(steps, chosen, where="post", label=f"task {ep['task_id']} seed {ep['seed']} ({outcome}, {ep['length']} steps)")
+        ax.step(
+            steps,
+            chosen,
+            where="post",
+            label=f"task {ep['task_id']} seed {ep['seed']} ({outcome}, {ep['length']} steps)",
+        )
     ax.set_xlabel("env step")
     ax.set_ylabel("chosen goal index $t_g$ of τ*")
     ax.grid(alpha=0.3)
@@ -266,7 +289,10 @@ def _diagnose_cli(cfg: DiagnoseConfig) -> None:
     if result.get("held_out"):
         print(f"held-out errors: {json.dumps(result['held_out'])}")
     if result["episodes"]:
-        print(f"success {100 * result['success_rate']:.1f}% over {len(result['episodes'])} episodes; figures in {cfg.output_dir}")
+        print(
+            f"success {100 * result['success_rate']:.1f}% over {len(result['episodes'])} episodes; "
+            f"figures in {cfg.output_dir}"
+        )
 
 
 if __name__ == "__main__":

@@ -61,7 +61,8 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
     energy, inverse_dynamics = policy._acting_modules()
 
     def frames_with(room: int) -> torch.Tensor:
-        ok = torch.nonzero(memory.steps_to_episode_end(torch.arange(len(memory), device=device)) >= room)[:, 0]
+        steps_left = memory.steps_to_episode_end(torch.arange(len(memory), device=device))
+        ok = torch.nonzero(steps_left >= room)[:, 0]
         if len(ok) == 0:
             raise ValueError(f"No episode in {dataset_root} is longer than {room} frames.")
         return ok[torch.randint(len(ok), (n_samples,), device=device)]
@@ -75,23 +76,35 @@ def held_out_errors(policy, preprocessor, dataset_root: str, n_samples: int = 20
             for j in sorted({1, max(stride // 2, 1), stride}):
                 index = frames_with(j)
                 target = memory.gather(index, torch.tensor([j], device=device))[:, 0]
-                pred = inverse_dynamics(states[index], target, torch.full((n_samples,), j / stride, device=device))
+                pred = inverse_dynamics(
+                    states[index], target, torch.full((n_samples,), j / stride, device=device)
+                )
                 id_r2[str(j)] = [round(float(v), 4) for v in _r2(pred, actions[index])]
 
         # Plan exactly as inference does (Eq. 9-12), one candidate: the true state at the last token as goal.
         p = cfg.prefix_length
-        window = memory.gather(frames_with(cfg.token_offsets[-1]), torch.tensor(cfg.token_offsets, device=device))
+        window = memory.gather(
+            frames_with(cfg.token_offsets[-1]), torch.tensor(cfg.token_offsets, device=device)
+        )
         planned = plan(
-            energy, window[:, :p], window[:, -1], [cfg.horizon - 1], cfg.horizon, policy.step_size.detach(),
-            cfg.num_inference_refine_steps, goal_dims=policy.goal_dim_mask, energy_grad=cfg.energy_grad,
-        ).trajectory  # fmt: skip
+            energy,
+            window[:, :p],
+            window[:, -1],
+            [cfg.horizon - 1],
+            cfg.horizon,
+            policy.step_size.detach(),
+            cfg.num_inference_refine_steps,
+            goal_dims=policy.goal_dim_mask,
+            energy_grad=cfg.energy_grad,
+        ).trajectory
     names = meta.features[OBS_STATE].get("names")
     groups = state_groups(list(names)) if names and len(names) == cfg.state_dim else {}
 
     def grouped_r2(pred: torch.Tensor, true: torch.Tensor) -> dict[str, float]:
         r2 = _r2(pred, true)
         out = {name: round(float(r2[dims].mean()), 4) for name, dims in groups.items()}
-        varying = true.var(0) > 1e-2  # near-constant dims (a wrist joint, the cube tilt) have no R^2 to speak of
+        # near-constant dims (a wrist joint, the cube tilt) have no R^2 to speak of
+        varying = true.var(0) > 1e-2
         out["all_varying_dims"] = round(float(r2[varying].mean()), 4)
         return out
 

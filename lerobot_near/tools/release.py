@@ -8,8 +8,10 @@ the file. The card carries the measured success per task, the data, the budget, 
 that reproduces it, read from the benchmark's result file.
 
     lerobot-near-release --policy_path=<run>/checkpoints/last/pretrained_model \\
-        --result_path=benchmarks/reports/cpu-1h/runs/near_play_seed0.json --output_dir=pretrained/near-cube-single-play
-    lerobot-near-release --output_dir=pretrained/near-cube-single-play --push_to_hub=true --repo_id=<org>/near-cube-single-play
+        --result_path=benchmarks/reports/cpu-1h/runs/near_play_seed0.json \\
+        --output_dir=pretrained/near-cube-single-play
+    lerobot-near-release --output_dir=pretrained/near-cube-single-play --push_to_hub=true \\
+        --repo_id=<org>/near-cube-single-play
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ class ReleaseConfig:
 
     def __post_init__(self):
         if self.policy_path is None and not self.push_to_hub:
-            raise ConfigError("nothing to do: give --policy_path to build a release, and/or --push_to_hub=true.")
+            raise ConfigError(
+                "nothing to do: give --policy_path to build a release, and/or --push_to_hub=true."
+            )
         if self.push_to_hub and not self.repo_id:
             raise ConfigError("--push_to_hub=true needs --repo_id=<org>/<name>.")
 
@@ -80,20 +84,23 @@ def build_release(cfg: ReleaseConfig) -> Path:
     check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
     result = json.loads(Path(cfg.result_path).read_text()) if cfg.result_path else None
     policy = inference_only(load_policy(NEaRPolicy, str(src)))
-    policy.config.device = None  # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
+    # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
+    policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
     with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
         tmp.mkdir()
         save_beside_processors(policy, src, tmp)
-        (tmp / MODEL_CARD).write_text(model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src)))
+        (tmp / MODEL_CARD).write_text(
+            model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src))
+        )
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
     return dest
 
 
 def env_task_of(folder: Path) -> str:
-    """The OGBench env a checkpoint was trained for: its train_config.json's ``env.task`` (the configs set it),
-    cube-single-v0 for runs that named none."""
+    """The OGBench env a checkpoint was trained for: its train_config.json's ``env.task`` (the configs set
+    it), cube-single-v0 for runs that named none."""
     path = folder / TRAIN_CONFIG
     env = (json.loads(path.read_text()).get("env") or {}) if path.exists() else {}
     return env.get("task") or "cube-single-v0"
@@ -108,12 +115,20 @@ def golden_observations(env_task: str = "cube-single-v0") -> list[dict]:
     obs = []
     for task_id in range(1, 6):
         ob, info = env.reset(seed=0, options=dict(task_id=task_id))
-        obs.append({"task_id": task_id, "state": ob.astype("float32").tolist(), "goal": info["goal"].astype("float32").tolist()})
+        obs.append(
+            {
+                "task_id": task_id,
+                "state": ob.astype("float32").tolist(),
+                "goal": info["goal"].astype("float32").tolist(),
+            }
+        )
     env.close()
     return obs
 
 
-def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int = 0) -> list[list[list[float]]]:
+def actions_at(
+    folder: Path, observations: list[dict], steps: int = 3, seed: int = 0
+) -> list[list[list[float]]]:
     """The first ``steps`` actions from each observation (held fixed), planning with a seeded RNG."""
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -123,7 +138,10 @@ def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
     out = []
     for ob in observations:
-        batch = {"observation.state": torch.tensor([ob["state"]]), "observation.goal": torch.tensor([ob["goal"]])}
+        batch = {
+            "observation.state": torch.tensor([ob["state"]]),
+            "observation.goal": torch.tensor([ob["goal"]]),
+        }
         policy.reset()
         torch.manual_seed(seed)
         with torch.inference_mode():
@@ -134,16 +152,24 @@ def actions_at(folder: Path, observations: list[dict], steps: int = 3, seed: int
 def golden_actions(folder: Path) -> dict:
     env_task = env_task_of(folder)
     observations = golden_observations(env_task)
-    return {"seed": 0, "env": env_task, "observations": observations, "actions": actions_at(folder, observations)}
+    return {
+        "seed": 0,
+        "env": env_task,
+        "observations": observations,
+        "actions": actions_at(folder, observations),
+    }
 
 
 def training_facts(src: Path) -> dict:
-    """What the card says about the run, read from the run's own files: the weights it acted with (config.json of
-    the training checkpoint) and its data (train_config.json's dataset, and that dataset's info.json if present)."""
+    """What the card says about the run, read from the run's own files: the weights it acted with
+    (config.json of the training checkpoint) and its data (train_config.json's dataset, and that dataset's
+    info.json if present)."""
     facts = {}
     config = json.loads((src / "config.json").read_text()) if (src / "config.json").exists() else {}
     if config.get("use_ema"):
-        facts["weights"] = f"the training run's exponential moving average of the weights (decay {config.get('ema_decay')})"
+        facts["weights"] = (
+            f"the training run's exponential moving average of the weights (decay {config.get('ema_decay')})"
+        )
     elif config:
         facts["weights"] = "the training run's final weights"
     train = json.loads((src / TRAIN_CONFIG).read_text()) if (src / TRAIN_CONFIG).exists() else {}
@@ -154,11 +180,15 @@ def training_facts(src: Path) -> dict:
         if dataset.get("root") and info.is_file():
             meta = json.loads(info.read_text())
             episodes, frames = meta.get("total_episodes"), meta.get("total_frames")
-            facts["data"] += f", {episodes} train episodes, {frames} frames ({frames / max(episodes, 1):.0f} per episode)"
+            facts["data"] += (
+                f", {episodes} train episodes, {frames} frames ({frames / max(episodes, 1):.0f} per episode)"
+            )
     return facts
 
 
-def model_card(config, result: dict | None, name: str, facts: dict | None = None, env_task: str = "cube-single-v0") -> str:
+def model_card(
+    config, result: dict | None, name: str, facts: dict | None = None, env_task: str = "cube-single-v0"
+) -> str:
     from lerobot_near.envs.names import resolve_task
 
     facts = facts or {}
@@ -176,9 +206,9 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
         "",
         f"# {name}: NEaR on OGBench {dataset_name}",
         "",
-        "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal transformer "
-        "energy over strided state windows, planning by gradient refinement from noise toward the goal with the "
-        "lowest-energy goal index winning, and an inverse-dynamics model that acts.",
+        "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal "
+        "transformer energy over strided state windows, planning by gradient refinement from noise toward "
+        "the goal with the lowest-energy goal index winning, and an inverse-dynamics model that acts.",
         "",
         "```bash",
         "pip install lerobot_policy_near   # or: pip install -e . in a clone",
@@ -186,10 +216,10 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
         "--eval.n_episodes=50 --eval.batch_size=1 --output_dir=outputs/eval",
         "```",
         "",
-        f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, horizon {config.horizon}, "
-        f"tokens at env-step offsets {config.token_offsets}, goal clamped on dims {config.goal_dims or 'all'}, replanning every "
-        f"{config.n_action_steps} steps; weights: {facts.get('weights', 'as saved by the training run')}. It plans in "
-        "fp32 by default; on a "
+        f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, "
+        f"horizon {config.horizon}, tokens at env-step offsets {config.token_offsets}, "
+        f"goal clamped on dims {config.goal_dims or 'all'}, replanning every {config.n_action_steps} steps; "
+        f"weights: {facts.get('weights', 'as saved by the training run')}. It plans in fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
     if result:
@@ -213,7 +243,8 @@ def model_card(config, result: dict | None, name: str, facts: dict | None = None
             f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
             + (f", {wall / 60:.0f} min of training" if wall else "")
             + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
-            f"{result.get('threads') or 'default'} torch thread(s), bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
+            f"{result.get('threads') or 'default'} torch thread(s), "
+            f"bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
             f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}.",
             f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
             f"--datasets={dataset} --methods=near --seeds={result['seed']}`",
@@ -229,11 +260,15 @@ def push_release(folder: Path, repo_id: str, private: bool = False) -> str:
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     if not is_release_folder(folder):
-        raise FileNotFoundError(f"{folder} is not a release folder (config.json and README.md): build it first.")
+        raise FileNotFoundError(
+            f"{folder} is not a release folder (config.json and README.md): build it first."
+        )
     load_policy(NEaRPolicy, str(folder))
     api = HfApi()
     repo_id = api.create_repo(repo_id=repo_id, private=private, exist_ok=True).repo_id
-    api.upload_folder(repo_id=repo_id, folder_path=folder, repo_type="model", commit_message="Upload NEaR release")
+    api.upload_folder(
+        repo_id=repo_id, folder_path=folder, repo_type="model", commit_message="Upload NEaR release"
+    )
     return repo_id
 
 

@@ -1,9 +1,9 @@
 """``lerobot-near-upgrade``: make a NEaR checkpoint saved by an earlier version load in this one.
 
-Checkpoints saved while NEaR still had its measured-worse variants list their fields (off) in ``config.json`` and
-in ``train_config.json``'s policy; LeRobot refuses fields a config does not have ("The fields ... are not valid for
-NEaRConfig"). This drops them, in place, each file replaced in one rename; a checkpoint trained with one of those
-variants on is left as it is, and the error names the revision that runs it.
+Checkpoints saved while NEaR still had its measured-worse variants list their fields (off) in ``config.json``
+and in ``train_config.json``'s policy; LeRobot refuses fields a config does not have ("The fields ... are not
+valid for NEaRConfig"). This drops them, in place, each file replaced in one rename; a checkpoint trained with
+one of those variants on is left as it is, and the error names the revision that runs it.
 
     lerobot-near-upgrade --policy_path=<run>/checkpoints/last/pretrained_model
 """
@@ -38,7 +38,9 @@ def upgrade_checkpoint(folder: str | Path) -> list[str]:
         raise CheckpointError(f"{folder} has no config.json: pass a checkpoint folder (…/pretrained_model).")
     config = json.loads(config_path.read_text())
     if config.get("type") not in ("near", "near_graph"):
-        raise CheckpointError(f"{folder} is a {config.get('type')!r} checkpoint; lerobot-near-upgrade upgrades NEaR's.")
+        raise CheckpointError(
+            f"{folder} is a {config.get('type')!r} checkpoint; lerobot-near-upgrade upgrades NEaR's."
+        )
     new_config, dropped = drop_retired_fields(config)  # raises before anything is written
     train = json.loads(train_path.read_text()) if train_path.is_file() else None
     if train is not None and isinstance(train.get("policy"), dict):
@@ -52,7 +54,11 @@ def upgrade_checkpoint(folder: str | Path) -> list[str]:
 
 def _upgrade_cli(cfg: UpgradeConfig) -> None:
     dropped = upgrade_checkpoint(cfg.policy_path)
-    print(f"{cfg.policy_path}: dropped {', '.join(dropped)}" if dropped else f"{cfg.policy_path}: nothing to upgrade")
+    print(
+        f"{cfg.policy_path}: dropped {', '.join(dropped)}"
+        if dropped
+        else f"{cfg.policy_path}: nothing to upgrade"
+    )
 
 
 def main() -> None:

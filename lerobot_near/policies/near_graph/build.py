@@ -1,4 +1,4 @@
-"""``lerobot-near-graph``: put the far-goal graph above a trained NEaR checkpoint, as a ``near_graph`` checkpoint.
+"""``lerobot-near-graph``: put the far-goal graph above a trained NEaR checkpoint, as a ``near_graph`` one.
 
 The graph is read off the dataset the checkpoint was trained on, in the normalized units of the checkpoint's
 own preprocessor; NEaR's weights are copied unchanged. The output folder loads with
@@ -34,8 +34,8 @@ class BuildGraphConfig:
     dataset_repo_id: str | None = None
     # The near_graph checkpoint folder to write.
     output_dir: str | None = None
-    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps, the frames a
-    # subgoal's configuration is rested in per visit.
+    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps, the
+    # frames a subgoal's configuration is rested in per visit.
     graph_cell_radii: float = 1.0
     graph_reach_steps: float = 60.0
     graph_min_dwell: float = 8.0
@@ -43,7 +43,9 @@ class BuildGraphConfig:
     overwrite: bool = False
 
     def __post_init__(self):
-        missing = [f"--{k}" for k in ("policy_path", "dataset_root", "output_dir") if getattr(self, k) is None]
+        missing = [
+            f"--{k}" for k in ("policy_path", "dataset_root", "output_dir") if getattr(self, k) is None
+        ]
         if missing:
             raise ConfigError(f"lerobot-near-graph needs {', '.join(missing)}.")
 
@@ -61,8 +63,12 @@ def checkpoint_state_stats(policy_path: str, config) -> dict:
     for step in pre.steps:
         stats = getattr(step, "stats", None) or {}
         if OBS_STATE in stats:
-            return {OBS_STATE: {k: torch.as_tensor(v, dtype=torch.float32) for k, v in stats[OBS_STATE].items()}}
-    raise CheckpointError(f"{policy_path} has no state normalizer stats in its preprocessor: is it a NEaR checkpoint?")
+            return {
+                OBS_STATE: {k: torch.as_tensor(v, dtype=torch.float32) for k, v in stats[OBS_STATE].items()}
+            }
+    raise CheckpointError(
+        f"{policy_path} has no state normalizer stats in its preprocessor: is it a NEaR checkpoint?"
+    )
 
 
 def check_same_data(checkpoint_stats: dict, dataset_stats: dict, dataset_root: str, policy_path: str) -> None:
@@ -73,8 +79,9 @@ def check_same_data(checkpoint_stats: dict, dataset_stats: dict, dataset_root: s
             a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
             if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
                 raise ConfigError(
-                    f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs from "
-                    "the checkpoint's normalizer): give the training dataset's folder as --dataset_root."
+                    f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} "
+                    "differs from the checkpoint's normalizer): give the training dataset's folder as "
+                    "--dataset_root."
                 )
 
 
@@ -97,21 +104,29 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
 
     if retired := sorted(set(json.loads((src / "config.json").read_text())) & set(RETIRED_FIELDS)):
         raise CheckpointError(
-            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run lerobot-near-upgrade "
-            f"--policy_path={src} first."
+            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run "
+            f"lerobot-near-upgrade --policy_path={src} first."
         )
     near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
     if type(near_cfg) is not NEaRConfig:
-        raise CheckpointError(f"{cfg.policy_path} is a {near_cfg.type!r} checkpoint; lerobot-near-graph takes a 'near' one.")
+        raise CheckpointError(
+            f"{cfg.policy_path} is a {near_cfg.type!r} checkpoint; lerobot-near-graph takes a 'near' one."
+        )
     root = Path(cfg.dataset_root)
     if not (root / "meta" / "info.json").is_file():
-        raise FileNotFoundError(f"{root} is not a LeRobotDataset folder (no meta/info.json): give --dataset_root.")
+        raise FileNotFoundError(
+            f"{root} is not a LeRobotDataset folder (no meta/info.json): give --dataset_root."
+        )
     meta = LeRobotDatasetMetadata(repo_id=cfg.dataset_repo_id or f"local/{root.name}", root=root)
     stats = checkpoint_state_stats(cfg.policy_path, near_cfg)
     check_same_data(stats, meta.stats, cfg.dataset_root, cfg.policy_path)
     values = {f.name: getattr(near_cfg, f.name) for f in fields(NEaRConfig) if f.init}
-    graph_cfg = NEaRGraphConfig(**values, graph_cell_radii=cfg.graph_cell_radii, graph_reach_steps=cfg.graph_reach_steps,
-                                graph_min_dwell=cfg.graph_min_dwell)  # fmt: skip
+    graph_cfg = NEaRGraphConfig(
+        **values,
+        graph_cell_radii=cfg.graph_cell_radii,
+        graph_reach_steps=cfg.graph_reach_steps,
+        graph_min_dwell=cfg.graph_min_dwell,
+    )
     graph_cfg.set_dataset_feature_metadata(meta.features)
     started = time.perf_counter()
     policy = NEaRGraphPolicy(graph_cfg, dataset_meta=meta, dataset_stats=stats)
@@ -119,14 +134,21 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     weights = src / "model.safetensors"
     missing, unexpected = load_model(policy, str(weights), strict=False)
     if unexpected or any(not k.startswith("graph_") for k in missing):
-        raise CheckpointError(f"{weights} does not fit NEaR's config.json (missing {missing}, unexpected {unexpected}).")
+        raise CheckpointError(
+            f"{weights} does not fit NEaR's config.json (missing {missing}, unexpected {unexpected})."
+        )
     policy.memory = None
     with atomic_outputs([dest], cfg.overwrite, is_graph_checkpoint, "a near_graph checkpoint") as (tmp,):
         tmp.mkdir()
         save_beside_processors(policy, src, tmp)
-    summary = {"output_dir": str(dest), "nodes": graph_cfg.graph_num_nodes, "edges": graph_cfg.graph_num_edges,
-               "frames": int(meta.total_frames),
-               "build_s": round(build_s, 2), "model_bytes": (dest / "model.safetensors").stat().st_size}  # fmt: skip
+    summary = {
+        "output_dir": str(dest),
+        "nodes": graph_cfg.graph_num_nodes,
+        "edges": graph_cfg.graph_num_edges,
+        "frames": int(meta.total_frames),
+        "build_s": round(build_s, 2),
+        "model_bytes": (dest / "model.safetensors").stat().st_size,
+    }
     logging.info("near_graph checkpoint: %s", summary)
     return summary
 

@@ -1,12 +1,12 @@
-"""A graph over the dataset's goal-space configurations: where NEaR's window cannot see the goal, the next near,
-real subgoal on the shortest path to it.
+"""A graph over the dataset's goal-space configurations: where NEaR's window cannot see the goal, the next
+near, real subgoal on the shortest path to it.
 
 Nodes are the goal dims (the objects a success test reads) quantised on a grid whose cell is about a success
 radius (``round(x / cell)`` in the observation's own units, so a one-hot button state is exact). Edges join
 the configurations the data visits one after another within an episode, weighted by the env steps between
-their arrivals (the mean over every time the data made that move). Dijkstra from the episode's goal gives every
-node's cost-to-go and its next hop; the subgoal is the last node on that path within ``reach`` steps of the
-current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is five
+their arrivals (the mean over every time the data made that move). Dijkstra from the episode's goal gives
+every node's cost-to-go and its next hop; the subgoal is the last node on that path within ``reach`` steps of
+the current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is five
 arrays (``GoalGraph.tensors``), kept in the checkpoint next to NEaR's weights.
 """
 
@@ -29,10 +29,10 @@ def quantise(goal_values: np.ndarray, cell: np.ndarray, origin: np.ndarray) -> n
 
 @dataclass
 class GoalGraph:
-    """``cells`` (N, G) the grid cell of each node; ``node_goals`` (N, G) the goal-dim values of one real frame
-    in it (the frame nearest the node's mean); ``dwell`` (N,) the mean frames the data stays in it per visit;
-    ``edges`` (E, 2) (from, to); ``steps`` (E,) env steps along it; ``cell`` and ``origin`` (G,) the grid, in the
-    same units as the values."""
+    """``cells`` (N, G) the grid cell of each node; ``node_goals`` (N, G) the goal-dim values of one real
+    frame in it (the frame nearest the node's mean); ``dwell`` (N,) the mean frames the data stays in it per
+    visit; ``edges`` (E, 2) (from, to); ``steps`` (E,) env steps along it; ``cell`` and ``origin`` (G,) the
+    grid, in the same units as the values."""
 
     cells: np.ndarray
     node_goals: np.ndarray
@@ -45,7 +45,9 @@ class GoalGraph:
     def __post_init__(self):
         n = len(self.cells)
         self._index = {tuple(c): i for i, c in enumerate(self.cells.tolist())}
-        self._reverse = csr_matrix((self.steps.astype(np.float64), (self.edges[:, 1], self.edges[:, 0])), shape=(n, n))
+        self._reverse = csr_matrix(
+            (self.steps.astype(np.float64), (self.edges[:, 1], self.edges[:, 0])), shape=(n, n)
+        )
         self._to_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
@@ -53,8 +55,10 @@ class GoalGraph:
         return len(self.cells)
 
     @classmethod
-    def build(cls, goal_values: np.ndarray, episode_start: np.ndarray, cell: np.ndarray, origin: np.ndarray) -> GoalGraph:
-        """From every frame's goal-dim values (F, G), in frame order, and the first frame of its episode (F,)."""
+    def build(
+        cls, goal_values: np.ndarray, episode_start: np.ndarray, cell: np.ndarray, origin: np.ndarray
+    ) -> GoalGraph:
+        """From every frame's goal-dim values (F, G), in frame order, and its episode's first frame (F,)."""
         goal_values = np.asarray(goal_values, dtype=np.float32)
         cell, origin = np.asarray(cell, dtype=np.float32), np.asarray(origin, dtype=np.float32)
         episode_start = np.asarray(episode_start)
@@ -64,13 +68,17 @@ class GoalGraph:
                 f"{goal_values.shape} and {episode_start.shape}."
             )
         if cell.shape != (goal_values.shape[1],) or (cell <= 0).any():
-            raise ValueError(f"the grid needs one positive cell size per goal dim ({goal_values.shape[1]}), got {cell}.")
+            raise ValueError(
+                f"the grid needs one positive cell size per goal dim ({goal_values.shape[1]}), got {cell}."
+            )
         cells, node = np.unique(quantise(goal_values, cell, origin), axis=0, return_inverse=True)
         node = node.reshape(-1)
         n = len(cells)
         # one real frame per node: the one nearest the node's mean
         counts = np.bincount(node, minlength=n).astype(np.float64)
-        mean = np.stack([np.bincount(node, goal_values[:, g], minlength=n) for g in range(goal_values.shape[1])], 1)
+        mean = np.stack(
+            [np.bincount(node, goal_values[:, g], minlength=n) for g in range(goal_values.shape[1])], 1
+        )
         mean /= counts[:, None]
         gap = (((goal_values - mean[node]) / cell) ** 2).sum(1)
         order = np.lexsort((gap, node))
@@ -87,8 +95,15 @@ class GoalGraph:
         edge_of = edge_of.reshape(-1)
         steps = np.bincount(edge_of, dt.astype(np.float64)) / np.bincount(edge_of)
         dwell = counts / np.bincount(node[at], minlength=n)
-        return cls(cells.astype(np.int32), node_goals, dwell.astype(np.float32), pair.astype(np.int32),
-                   steps.astype(np.float32), cell, origin)  # fmt: skip
+        return cls(
+            cells.astype(np.int32),
+            node_goals,
+            dwell.astype(np.float32),
+            pair.astype(np.int32),
+            steps.astype(np.float32),
+            cell,
+            origin,
+        )
 
     def tensors(self) -> dict[str, np.ndarray]:
         """What the checkpoint keeps (see ``from_tensors``)."""
@@ -99,7 +114,7 @@ class GoalGraph:
         return cls(**{k: np.asarray(arrays[k]) for k in TENSORS})
 
     def node_of(self, goal_values: np.ndarray) -> np.ndarray:
-        """(B, G) goal-dim values -> (B,) their node: the node of their cell, else the nearest node (in cells)."""
+        """(B, G) goal-dim values -> (B,) their node: their cell's node, else the nearest node (in cells)."""
         keys = quantise(np.asarray(goal_values, dtype=np.float32), self.cell, self.origin)
         out = np.empty(len(keys), dtype=np.int64)
         for i, key in enumerate(keys.tolist()):
@@ -113,15 +128,17 @@ class GoalGraph:
         """(N,) steps from every node to ``goal_node`` (inf: no path in the data) and (N,) the next node on
         the way (-9999 at the goal and where there is no path). Cached: one Dijkstra per goal."""
         if goal_node not in self._to_goal:
-            cost, nxt = dijkstra(self._reverse, directed=True, indices=int(goal_node), return_predecessors=True)
+            cost, nxt = dijkstra(
+                self._reverse, directed=True, indices=int(goal_node), return_predecessors=True
+            )
             self._to_goal[goal_node] = (cost, nxt)
         return self._to_goal[goal_node]
 
     def subgoal(self, node: int, goal_node: int, reach: float, min_dwell: float = 0.0) -> tuple[int, float]:
-        """The last node on the shortest path from ``node`` to ``goal_node`` at most ``reach`` steps on whose data
-        stays there ``min_dwell`` frames per visit or more (a configuration at rest, not one passed through on the
-        way), else the first such node beyond the reach; GOAL when that is the goal itself, or when the data holds
-        no path. Also the cost-to-go from ``node``."""
+        """The last node on the shortest path from ``node`` to ``goal_node`` at most ``reach`` steps on whose
+        data stays there ``min_dwell`` frames per visit or more (a configuration at rest, not one passed
+        through on the way), else the first such node beyond the reach; GOAL when that is the goal itself, or
+        when the data holds no path. Also the cost-to-go from ``node``."""
         cost, nxt = self.to_goal(goal_node)
         if not np.isfinite(cost[node]) or node == goal_node:
             return GOAL, float(cost[node])

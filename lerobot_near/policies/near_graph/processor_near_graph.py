@@ -1,6 +1,7 @@
 """Pre/post-processing for near_graph: NEaR's (the graph works in the normalized units NEaR plans in).
 
-LeRobot finds ``make_near_graph_pre_post_processors`` here, beside ``configuration_near_graph``, by the policy's name.
+LeRobot finds ``make_near_graph_pre_post_processors`` here, beside ``configuration_near_graph``, by the
+policy's name.
 """
 
 from __future__ import annotations
@@ -14,5 +15,5 @@ from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphC
 def make_near_graph_pre_post_processors(
     config: NEaRGraphConfig, dataset_stats: dict[str, dict[str, Any]] | None = None
 ):
-    """Validate inputs, normalize state / goal / action per ``normalization_mapping``; un-normalize actions."""
+    """Validate inputs, normalize state / goal / action by ``normalization_mapping``; un-normalize actions."""
     return make_goal_conditioned_pre_post_processors(config, dataset_stats)
