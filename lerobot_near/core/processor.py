@@ -27,7 +27,9 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_near.core.constants import OBS_GOAL
 
 
-def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: NormalizationMode, floor: float):
+def feature_normalizer(
+    stats: dict[str, dict[str, Any]] | None, key: str, mode: NormalizationMode, floor: float
+):
     """The normalization of feature ``key`` as a function of a tensor, identical to what the preprocessor
     applies (``floor`` is the normalizers' eps: (x - mean) / (std + floor)).
 
@@ -37,22 +39,46 @@ def feature_normalizer(stats: dict[str, dict[str, Any]] | None, key: str, mode: 
         return lambda x: x
     if not stats or key not in stats:
         raise ValueError(
-            f"Normalizing '{key}' ({mode.value}) like the preprocessor needs the dataset's '{key}' stats: train on a "
-            "LeRobotDataset whose meta has stats (lerobot-near-collect/-convert write them), or pass dataset_stats."
+            f"Normalizing '{key}' ({mode.value}) like the preprocessor needs the dataset's '{key}' stats: "
+            "train on a LeRobotDataset whose meta has stats (lerobot-near-collect/-convert write them), or "
+            "pass dataset_stats."
         )
     s = {k: torch.as_tensor(np.asarray(v), dtype=torch.float32) for k, v in stats[key].items()}
     if mode is NormalizationMode.MEAN_STD:
-        mean, denom = s["mean"], s["std"] + floor
-        return lambda x: (x - mean.to(x.device)) / denom.to(x.device)
+        on = _on_device(s["mean"], s["std"] + floor)
+
+        def mean_std(x):
+            mean, denom = on(x.device)
+            return (x - mean) / denom
+
+        return mean_std
     if mode is NormalizationMode.MIN_MAX:
-        lo, span = s["min"], s["max"] - s["min"]
-        span = torch.where(span == 0, torch.full_like(span, floor), span)
-        return lambda x: 2 * (x - lo.to(x.device)) / span.to(x.device) - 1
+        span = s["max"] - s["min"]
+        on = _on_device(s["min"], torch.where(span == 0, torch.full_like(span, floor), span))
+
+        def min_max(x):
+            lo, span = on(x.device)
+            return 2 * (x - lo) / span - 1
+
+        return min_max
     raise ValueError(f"{key} normalization must be MEAN_STD, MIN_MAX or IDENTITY, not {mode}.")
 
 
-# Envs that know their state widths register a function width -> [env names] here (lerobot_near.envs does), so a
-# width mismatch can name the env the input came from without core knowing any env.
+def _on_device(*tensors: torch.Tensor):
+    """device -> ``tensors`` on that device, each device's copy made once: the baselines normalize what they
+    gather from memory at every training step, and a blocking copy to a GPU is a host sync."""
+    copies = {tensors[0].device: tensors}
+
+    def on(device: torch.device) -> tuple[torch.Tensor, ...]:
+        if device not in copies:
+            copies[device] = tuple(t.to(device) for t in tensors)
+        return copies[device]
+
+    return on
+
+
+# Envs that know their state widths register a function width -> [env names] here (lerobot_near.envs does),
+# so a width mismatch can name the env the input came from without core knowing any env.
 STATE_WIDTH_HINTS: list = []
 
 
@@ -79,17 +105,24 @@ class GoalConditionedInputValidatorStep(ObservationProcessorStep):
             value = observation.get(key)
             if value is None:
                 if key == OBS_STATE:
-                    raise ValueError(f"The policy needs '{OBS_STATE}' in its input; got keys {sorted(observation)}.")
+                    raise ValueError(
+                        f"The policy needs '{OBS_STATE}' in its input; got keys {sorted(observation)}."
+                    )
                 continue
             value = torch.as_tensor(value)
             if self.state_dim and value.shape[-1] != self.state_dim:
                 raise ValueError(
-                    f"'{key}' has {value.shape[-1]} dims{_envs_named(value.shape[-1])} but this checkpoint was "
-                    f"trained on {self.state_dim}-dim states{_envs_named(self.state_dim)}: use a checkpoint "
-                    "trained on this env/dataset, or retrain."
+                    f"'{key}' has {value.shape[-1]} dims{_envs_named(value.shape[-1])} but this checkpoint "
+                    f"was trained on {self.state_dim}-dim states{_envs_named(self.state_dim)}: use a "
+                    "checkpoint trained on this env/dataset, or retrain."
                 )
-            if not torch.isfinite(value).all():
-                raise ValueError(f"'{key}' contains NaN or inf values; check the env/dataset that produced it.")
+            message = f"'{key}' contains NaN or inf values; check the env/dataset that produced it."
+            if value.device.type != "cpu":
+                # Already on an accelerator (the pipelines validate before their to-device step, so only an
+                # input that came there on its own): checked on the device, without waiting for the answer.
+                torch._assert_async(torch.isfinite(value).all(), message)
+            elif not torch.isfinite(value).all():
+                raise ValueError(message)
         return observation
 
     def get_config(self) -> dict[str, Any]:
@@ -141,6 +174,13 @@ def make_goal_conditioned_pre_post_processors(config, dataset_stats: dict[str, d
         stats=goal_stats(dataset_stats),
         eps=config.state_std_floor,
     )
-    pre = [steps.rename_observations, steps.add_batch_dim, validator, steps.to_device, steps.normalize, goal_normalizer]
+    pre = [
+        steps.rename_observations,
+        steps.add_batch_dim,
+        validator,
+        steps.to_device,
+        steps.normalize,
+        goal_normalizer,
+    ]
     post = [steps.unnormalize, steps.to_cpu]
     return make_policy_processor_pipelines(pre, post)

@@ -15,19 +15,23 @@ from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
 from lerobot_near.policies.ogbench_common.networks import GaussianActor, gaussian_log_prob
-from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
+from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin, host_logs
 
 
 class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPolicy):
     config_class = GCBCConfig
     name = "gcbc"
 
-    def __init__(self, config: GCBCConfig, dataset_meta: Any = None, dataset_stats: dict | None = None, **kwargs):
+    def __init__(
+        self, config: GCBCConfig, dataset_meta: Any = None, dataset_stats: dict | None = None, **kwargs
+    ):
         super().__init__(config)
         config.validate_features()
         self.config = config
         sd = config.state_dim
-        self.actor = GaussianActor(sd, sd, config.action_dim, config.actor_hidden_dims, const_std=config.const_std)
+        self.actor = GaussianActor(
+            sd, sd, config.action_dim, config.actor_hidden_dims, const_std=config.const_std
+        )
         self._init_training_goals(dataset_meta, dataset_stats)
 
     def get_optim_params(self):
@@ -39,11 +43,13 @@ class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPoli
         goals = self._goals_on(batch[OBS_STATE].device)
         index, state, action = self._training_frames(batch, goals)
         goal = goals.goal_states(goals.relabeler.sample(index, self.config.actor_goal_mix))
-        per_sample, logs = self.loss_terms(state, goal, action)
+        per_sample, logs = self._loss_terms(state, goal, action)
         loss = per_sample.mean() if reduction == "mean" else per_sample
-        return loss, logs
+        return loss, host_logs(logs)
 
-    def loss_terms(self, state: Tensor, actor_goal: Tensor, action: Tensor) -> tuple[Tensor, dict[str, float]]:
+    def _loss_terms(
+        self, state: Tensor, actor_goal: Tensor, action: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """OGBench's GCBC actor loss on an already relabelled batch, per sample: -log pi(a | s, g)."""
         mean, std = self.actor(state, actor_goal)
         log_prob = gaussian_log_prob(mean, std, action)

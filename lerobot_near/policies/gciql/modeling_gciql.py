@@ -19,7 +19,7 @@ from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
 from lerobot_near.policies.ogbench_common.goal_relabeling import goal_reward_and_mask
 from lerobot_near.policies.ogbench_common.networks import GaussianActor, GCValue, gaussian_log_prob
-from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
+from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin, host_logs
 
 NUM_CRITICS = 2  # OGBench's ensemble size: the min of two critics curbs over-estimation
 AWR_MAX_WEIGHT = 100.0  # OGBench clips exp(alpha * advantage) here
@@ -29,7 +29,9 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
     config_class = GCIQLConfig
     name = "gciql"
 
-    def __init__(self, config: GCIQLConfig, dataset_meta: Any = None, dataset_stats: dict | None = None, **kwargs):
+    def __init__(
+        self, config: GCIQLConfig, dataset_meta: Any = None, dataset_stats: dict | None = None, **kwargs
+    ):
         super().__init__(config)
         config.validate_features()
         self.config = config
@@ -66,15 +68,21 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
         actor_goal = goals.goal_states(goals.relabeler.sample(index, cfg.actor_goal_mix))
         next_state = goals.goal_states(goals.relabeler.next_index(index))
         reward, mask, success = goal_reward_and_mask(index, value_goal_index, cfg.gc_negative)
-        per_sample, logs = self.loss_terms(state, action, next_state, value_goal, actor_goal, reward, mask)
-        logs["goal_success"] = success.mean().item()
+        per_sample, logs = self._loss_terms(state, action, next_state, value_goal, actor_goal, reward, mask)
+        logs["goal_success"] = success.mean()
         loss = per_sample.mean() if reduction == "mean" else per_sample
-        return loss, logs
+        return loss, host_logs(logs)
 
-    def loss_terms(
-        self, state: Tensor, action: Tensor, next_state: Tensor, value_goal: Tensor, actor_goal: Tensor,
-        reward: Tensor, mask: Tensor,
-    ) -> tuple[Tensor, dict[str, float]]:  # fmt: skip
+    def _loss_terms(
+        self,
+        state: Tensor,
+        action: Tensor,
+        next_state: Tensor,
+        value_goal: Tensor,
+        actor_goal: Tensor,
+        reward: Tensor,
+        mask: Tensor,
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """OGBench's GCIQL losses (value + critic + actor) on an already relabelled batch, per sample."""
         cfg = self.config
         # Value: expectile regression of V(s, g) on the target critics' min.
@@ -92,16 +100,16 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
 
         actor_loss, actor_logs = self._actor_loss(state, actor_goal, action)
         logs = {
-            "value_loss": value_loss.mean().item(),
-            "critic_loss": critic_loss.mean().item(),
-            "actor_loss": actor_loss.mean().item(),
-            "v_mean": v.mean().item(),
-            "q_mean": td_target.mean().item(),
+            "value_loss": value_loss.mean(),
+            "critic_loss": critic_loss.mean(),
+            "actor_loss": actor_loss.mean(),
+            "v_mean": v.mean(),
+            "q_mean": td_target.mean(),
             **actor_logs,
         }
         return value_loss + critic_loss + actor_loss, logs
 
-    def _actor_loss(self, state: Tensor, goal: Tensor, action: Tensor) -> tuple[Tensor, dict[str, float]]:
+    def _actor_loss(self, state: Tensor, goal: Tensor, action: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         cfg = self.config
         mean, std = self.actor(state, goal)
         log_prob = gaussian_log_prob(mean, std, action)
@@ -112,10 +120,10 @@ class GCIQLPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPol
             # Q normalised by its batch |mean| (held fixed) so alpha's meaning does not depend on the Q scale.
             q_loss = -q_pi / (q_pi.abs().mean().detach() + 1e-6)
             bc_loss = -cfg.alpha * log_prob
-            logs.update(q_loss=q_loss.mean().item(), bc_loss=bc_loss.mean().item())
+            logs.update(q_loss=q_loss.mean(), bc_loss=bc_loss.mean())
             return q_loss + bc_loss, logs
         with torch.no_grad():
             advantage = self.critic(state, goal, action).min(0).values - self.value(state, goal)
             weight = torch.exp(advantage * cfg.alpha).clamp(max=AWR_MAX_WEIGHT)
-        logs.update(adv=advantage.mean().item())
+        logs.update(adv=advantage.mean())
         return -weight * log_prob, logs

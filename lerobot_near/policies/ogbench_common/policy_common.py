@@ -17,7 +17,8 @@ from lerobot_near.policies.ogbench_common.goal_relabeling import TrainingGoals
 
 
 class GoalConditionedActorMixin:
-    """Needs ``self.config`` (a GoalConditionedBaselineConfig) and ``self.actor`` (a GaussianActor)."""
+    """Needs ``self.config`` (a GoalConditionedBaselineConfig), ``self.actor`` (a GaussianActor) and
+    ``self._loss_terms`` (the losses per sample and their log as 0-dim tensors)."""
 
     def _init_training_goals(self, dataset_meta: Any, dataset_stats: dict | None) -> None:
         # Training only (LeRobot passes dataset_meta to make_policy in lerobot-train, not in lerobot-eval).
@@ -56,7 +57,9 @@ class GoalConditionedActorMixin:
                 f"(it is {self.config.batch_multiplier})."
             )
 
-    def _training_frames(self, batch: dict[str, Tensor], goals: TrainingGoals) -> tuple[Tensor, Tensor, Tensor]:
+    def _training_frames(
+        self, batch: dict[str, Tensor], goals: TrainingGoals
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """(index, state, action) of this step's training frames: the loader's batch, followed by
         ``(batch_multiplier - 1) x`` as many frames drawn from memory (see ``batch_multiplier``)."""
         index, state, action = self._batch_index(batch), batch[OBS_STATE], batch[ACTION]
@@ -86,13 +89,24 @@ class GoalConditionedActorMixin:
                 f"(got {sorted(batch)}); evaluate it on a goal-conditioned env such as --env.type=ogbench."
             )
         mean, _ = self.actor(batch[OBS_STATE], batch[OBS_GOAL])
-        # under bf16 autocast (--policy.use_amp) the actor returns bf16, which LeRobot's rollout cannot .numpy()
+        # under bf16 autocast (--policy.use_amp) the actor returns bf16, which LeRobot's rollout cannot
+        # .numpy()
         return mean.clamp(-1.0, 1.0).to(batch[OBS_STATE].dtype)
 
+    def loss_terms(self, *terms: Tensor) -> tuple[Tensor, dict[str, float]]:
+        """The policy's losses per sample on an already relabelled batch (its ``_loss_terms``), with their log
+        as floats."""
+        per_sample, logs = self._loss_terms(*terms)
+        return per_sample, host_logs(logs)
+
     @staticmethod
-    def _actor_logs(mean: Tensor, std: Tensor, action: Tensor, log_prob: Tensor) -> dict[str, float]:
-        return {
-            "bc_log_prob": log_prob.mean().item(),
-            "mse": (mean - action).pow(2).mean().item(),
-            "std": std.mean().item(),
-        }
+    def _actor_logs(mean: Tensor, std: Tensor, action: Tensor, log_prob: Tensor) -> dict[str, Tensor]:
+        return {"bc_log_prob": log_prob.mean(), "mse": (mean - action).pow(2).mean(), "std": std.mean()}
+
+
+def host_logs(logs: dict[str, Tensor]) -> dict[str, float]:
+    """The step's log scalars as floats (LeRobot's MetricsTracker keeps only int and float values), copied
+    to the host together: a training step's only sync on a GPU, where an ``.item()`` each would wait each
+    time."""
+    values = torch.stack([v.detach().float() for v in logs.values()]).tolist()
+    return dict(zip(logs, values, strict=True))
