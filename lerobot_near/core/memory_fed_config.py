@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 from lerobot.utils.constants import ACTION, OBS_STATE
 
+from lerobot_near.core.precision import check_autocast_device, lerobot_dtype
+
 
 @dataclass
 class MemoryFedPolicyConfig:
@@ -27,6 +29,16 @@ class MemoryFedPolicyConfig:
     optimizer_grad_clip_norm: float = 0.0
     # Runs without a hub repo id must work: upload is opt-in.
     push_to_hub: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()  # PreTrainedConfig's: resolves the device first
+        check_autocast_device(self.device, self.use_amp, self.type)
+
+    @property
+    def dtype(self) -> str:
+        """What lerobot-train reads for Accelerate's mixed precision: bf16 under use_amp, else float32
+        (core/precision.py says why it is derived, not a field)."""
+        return lerobot_dtype(self.use_amp)
 
     @property
     def state_dim(self) -> int:

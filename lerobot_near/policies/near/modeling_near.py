@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.precision import bf16_if_autocast
 from lerobot_near.core.processor import feature_normalizer
 from lerobot_near.core.rank_random import with_rank_draws
 from lerobot_near.core.state_memory import StateMemory
@@ -327,6 +328,10 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        with bf16_if_autocast(self.log_step_size.device.type):
+            return self._select_action(batch)
+
+    def _select_action(self, batch: dict[str, Tensor]) -> Tensor:
         state, goal = self._inputs(batch)
         if self._history and self._history[-1].shape != state.shape:
             self.reset()  # a new batch size means new episodes
@@ -355,7 +360,9 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         saved = self._history
         self._history = deque([state], maxlen=1)
         try:
-            plan_ = self._make_plan(goal)
+            with bf16_if_autocast(state.device.type):
+                plan_ = self._make_plan(goal)
+                actions = [self._act(state, plan_, i) for i in range(self.config.n_action_steps)]
         finally:
             self._history = saved
-        return torch.stack([self._act(state, plan_, i) for i in range(self.config.n_action_steps)], dim=1)
+        return torch.stack(actions, dim=1)

@@ -13,6 +13,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.precision import bf16_if_autocast
 from lerobot_near.policies.ogbench_common.goal_relabeling import TrainingGoals
 
 
@@ -88,7 +89,8 @@ class GoalConditionedActorMixin:
                 f"{self.name} is goal-conditioned and needs '{OBS_GOAL}' next to '{OBS_STATE}' in its input "
                 f"(got {sorted(batch)}); evaluate it on a goal-conditioned env such as --env.type=ogbench."
             )
-        mean, _ = self.actor(batch[OBS_STATE], batch[OBS_GOAL])
+        with bf16_if_autocast(batch[OBS_STATE].device.type):
+            mean, _ = self.actor(batch[OBS_STATE], batch[OBS_GOAL])
         # under bf16 autocast (--policy.use_amp) the actor returns bf16, which LeRobot's rollout cannot
         # .numpy()
         return mean.clamp(-1.0, 1.0).to(batch[OBS_STATE].dtype)
