@@ -34,17 +34,15 @@ import torch
 from helpers import make_tiny_policy, tiny_config
 from lerobot.utils.constants import OBS_STATE
 from torch._subclasses.fake_tensor import FakeTensor, FakeTensorMode
-from torch.fx.experimental.symbolic_shapes import GuardOnDataDependentSymNode, ShapeEnv
+from torch.fx.experimental.symbolic_shapes import ShapeEnv
 
 import lerobot_near.policies  # noqa: F401  (registers the policies)
 from lerobot_near.core.constants import OBS_GOAL
-from lerobot_near.core.state_memory import StateMemory
 from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
 from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
 from lerobot_near.policies.near.planning import plan
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
 from lerobot_near.policies.near_graph.graph import GOAL
-from lerobot_near.policies.ogbench_common.goal_relabeling import GoalRelabeler, TrainingGoals
 
 CUDA, META = torch.device("cuda", 0), torch.device("meta")
 B = 4
@@ -200,17 +198,6 @@ def _baseline(cfg_cls, overrides, tiny_dataset):
     return make_policy(cfg, ds_meta=ds.meta), _batch(ds, pre)
 
 
-def _goals_moved_by_hand(goals: TrainingGoals, to_device) -> TrainingGoals:
-    """The training goals on the device without GoalRelabeler.to, whose boolean-mask index (a host sync) fake
-    tensors cannot run (test_the_baselines_move_their_training_goals_without_a_host_sync)."""
-    old, relabeler = goals.relabeler, object.__new__(GoalRelabeler)
-    memory = old.memory
-    relabeler.memory = StateMemory(*map(to_device, (memory.states, memory.episode_start, memory.episode_end)))
-    relabeler.discount, relabeler.valid_index = old.discount, to_device(old.valid_index)
-    actions = None if goals.actions is None else to_device(goals.actions)
-    return TrainingGoals(relabeler, goals.normalize, actions, goals.normalize_action)
-
-
 @pytest.mark.parametrize(
     ("cfg_cls", "overrides", "device"),
     [pytest.param(*p.values, CUDA, id=f"{p.id}-cuda") for p in BASELINES]
@@ -220,7 +207,6 @@ def test_baseline_training_step_keeps_to_the_device(cfg_cls, overrides, tiny_dat
     policy, batch = _baseline(cfg_cls, overrides, tiny_dataset)
     with on_fake(device, scalars=True) as to_device:
         policy = to_device(policy).train()
-        policy._training_goals = _goals_moved_by_hand(policy._training_goals, to_device)
         loss, _ = policy.forward(to_device(batch))
         _assert_on(device, loss)
         if device == META:  # the autograd engine runs on no fake CUDA device (module docstring)
@@ -240,13 +226,6 @@ def test_baseline_acts_on_the_device(cfg_cls, overrides, tiny_dataset):
         assert action.shape == (B, 5) and action.dtype == torch.float32
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=GuardOnDataDependentSymNode,
-    reason="GoalRelabeler.to (ogbench_common/goal_relabeling.py:66) rebuilds the relabeler, whose __init__ "
-    "picks the valid frames by a boolean mask (line 59): a nonzero, a host sync on a GPU, with no value for "
-    "fake tensors; moving valid_index along instead would do",
-)
 def test_the_baselines_move_their_training_goals_without_a_host_sync(tiny_dataset):
     policy, batch = _baseline(GCBCConfig, {}, tiny_dataset)
     with on_fake(CUDA, scalars=True) as to_device:

@@ -16,6 +16,7 @@ state and the rewards are drawn here from the in-memory copy of the dataset, the
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -58,12 +59,17 @@ class GoalRelabeler:
         # Frames with a successor in their episode (holes in `index` have episode_end == 0: excluded too).
         self.valid_index = frames[frames < memory.episode_end - 1]
         if len(self.valid_index) == 0:
-            raise ValueError("The dataset has no frame with a successor in its episode (all episodes length 1?).")
+            raise ValueError(
+                "The dataset has no frame with a successor in its episode (all episodes length 1?)."
+            )
 
     def to(self, device: torch.device | str) -> GoalRelabeler:
         if self.memory.states.device == torch.device(device):
             return self
-        return GoalRelabeler(self.memory.to(device), self.discount)
+        # moved, not recomputed: the boolean-mask index of __init__ would be a host sync on a GPU
+        moved = copy.copy(self)
+        moved.memory, moved.valid_index = self.memory.to(device), self.valid_index.to(device)
+        return moved
 
     # --- index arithmetic -----------------------------------------------------------------------------
     def final_index(self, index: torch.Tensor) -> torch.Tensor:
@@ -106,7 +112,9 @@ class GoalRelabeler:
         future = self.future_index(index, mix.geom_sample)
         random = self.random_index(n).reshape(index.shape)
         p_future_given_not_current = mix.p_trajgoal / (1.0 - mix.p_curgoal)
-        goal = torch.where(torch.rand(index.shape, device=index.device) < p_future_given_not_current, future, random)
+        goal = torch.where(
+            torch.rand(index.shape, device=index.device) < p_future_given_not_current, future, random
+        )
         return torch.where(torch.rand(index.shape, device=index.device) < mix.p_curgoal, index, goal)
 
     def states(self, index: torch.Tensor) -> torch.Tensor:
@@ -128,7 +136,9 @@ class TrainingGoals:
     plain attribute of the policy, so neither the states nor the stats end up in the checkpoint.
     """
 
-    def __init__(self, relabeler: GoalRelabeler, normalize, actions: torch.Tensor | None = None, normalize_action=None):
+    def __init__(
+        self, relabeler: GoalRelabeler, normalize, actions: torch.Tensor | None = None, normalize_action=None
+    ):
         if (actions is None) != (normalize_action is None):
             raise ValueError("actions and normalize_action go together.")
         if actions is not None and len(actions) != len(relabeler.memory):
