@@ -36,9 +36,12 @@ def recording(fn, pick):
 from lerobot_near.policies.near import modeling_near  # noqa: E402
 from lerobot_near.policies.ogbench_common import goal_relabeling  # noqa: E402
 
-modeling_near.boundary_mask = recording(modeling_near.boundary_mask, lambda args, out: args[0])  # goal indices
+# NEaR's goal indices
+modeling_near.boundary_mask = recording(modeling_near.boundary_mask, lambda args, out: args[0])
 # the baselines' frames drawn from memory (--policy.batch_multiplier)
-goal_relabeling.GoalRelabeler.random_index = recording(goal_relabeling.GoalRelabeler.random_index, lambda a, out: out)
+goal_relabeling.GoalRelabeler.random_index = recording(
+    goal_relabeling.GoalRelabeler.random_index, lambda a, out: out
+)
 sys.argv = ["lerobot-train", *sys.argv[2:]]
 lerobot_train.main()
 policy = captured["policy"]
@@ -48,6 +51,6 @@ save_file(state, str(work / f"rank{os.environ['RANK']}.safetensors"))
 save_file({"first_step": draws[0].contiguous()}, str(work / f"rank{os.environ['RANK']}_draws.safetensors"))
 sys.stdout.flush()
 sys.stderr.flush()
-# Leave without the interpreter's teardown: once in 3 runs here a gloo thread still alive at exit aborted a rank
-# ("terminate called without an active exception") after training had ended and the files were written.
+# Leave without the interpreter's teardown: once in 3 runs here a gloo thread still alive at exit aborted a
+# rank ("terminate called without an active exception") after training had ended and the files were written.
 os._exit(0)

@@ -35,7 +35,7 @@ def _within_3_sigma(count: int, n: int, p: float, slack: float = 0.0) -> bool:
     return abs(count / n - p) <= 3 * math.sqrt(p * (1 - p) / n) + slack
 
 
-# --- Helpers (the dataset is conftest's session-wide `tiny_dataset`) ---------------------------------------------
+# --- Helpers (the dataset is conftest's session-wide `tiny_dataset`) ----------------------------------------
 def _make(policy_cls_cfg, dataset, **overrides):
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
@@ -63,7 +63,7 @@ def _batches(dataset, batch_size=16):
         yield from loader
 
 
-# --- Registration --------------------------------------------------------------------------------------------
+# --- Registration -------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_registration_in_fresh_process():
     code = (
@@ -90,7 +90,10 @@ def test_config_defaults_follow_ogbench():
     assert cfg.value_hidden_dims == cfg.actor_hidden_dims == (512, 512, 512)
     assert cfg.alpha == 0.3  # the agent's default; the cube-single configs set OGBench's per-dataset values:
     root = Path(__file__).parents[1] / "configs"
-    alphas = {k: json.loads((root / f"gciql_cube_single_{k}.json").read_text())["policy"]["alpha"] for k in ("play", "noisy")}
+    alphas = {
+        k: json.loads((root / f"gciql_cube_single_{k}.json").read_text())["policy"]["alpha"]
+        for k in ("play", "noisy")
+    }
     assert alphas == {"play": 1.0, "noisy": 0.03}
     with pytest.raises(ConfigError, match="alpha must be >= 0"):
         GCIQLConfig(alpha=-1.0)
@@ -99,7 +102,7 @@ def test_config_defaults_follow_ogbench():
     assert PreTrainedConfig.get_choice_class("gcbc") is GCBCConfig
 
 
-# --- Relabelling ---------------------------------------------------------------------------------------------
+# --- Relabelling --------------------------------------------------------------------------------------------
 def _toy_memory(n_episodes: int, length: int) -> StateMemory:
     eps = [np.full((length, 1), e, dtype=np.float32) for e in range(n_episodes)]
     return StateMemory.from_episodes(eps)
@@ -150,7 +153,9 @@ def test_rewards_and_masks_from_index_equality():
     index = torch.tensor([0, 3, 8, 18])
     goal = rel.sample(index, GoalMix(1.0, 0.0, 0.0, False))
     reward, mask, success = goal_reward_and_mask(index, goal, gc_negative=True)
-    assert torch.equal(goal, index) and torch.equal(reward, torch.zeros(4)) and torch.equal(mask, torch.zeros(4))
+    assert (
+        torch.equal(goal, index) and torch.equal(reward, torch.zeros(4)) and torch.equal(mask, torch.zeros(4))
+    )
     # At the final frame a future goal is the frame itself: a success, as in OGBench.
     final = rel.future_index(torch.tensor([8, 18]), geom_sample=True)
     assert final.tolist() == [8, 18]
@@ -162,14 +167,17 @@ def test_rewards_and_masks_from_index_equality():
     assert success.item() == 0.0
 
 
-# --- Training ------------------------------------------------------------------------------------------------
+# --- Training -----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("cfg_cls", [GCBCConfig, GCIQLConfig], ids=["gcbc", "gciql"])
 def test_training_steps_and_checkpoint(cfg_cls, tiny_dataset, tmp_path):
     tiny_dataset, _ = tiny_dataset
     cfg, policy, pre, post = _make(cfg_cls, tiny_dataset)
     assert policy._training_goals is not None
     if cfg_cls is GCIQLConfig:  # the target critics start as an exact copy (OGBench)
-        assert all(torch.equal(t, o) for t, o in zip(policy.target_critic.parameters(), policy.critic.parameters(), strict=False))
+        assert all(
+            torch.equal(t, o)
+            for t, o in zip(policy.target_critic.parameters(), policy.critic.parameters(), strict=False)
+        )
     optim = cfg.get_optimizer_preset().build(policy.get_optim_params())
     batches = _batches(tiny_dataset)
     before = {k: v.clone() for k, v in policy.state_dict().items()}
@@ -190,7 +198,9 @@ def test_training_steps_and_checkpoint(cfg_cls, tiny_dataset, tmp_path):
     after = policy.state_dict()
     assert not torch.equal(before["actor.mean_head.weight"], after["actor.mean_head.weight"])
     if cfg_cls is GCIQLConfig:
-        assert not torch.equal(before["target_critic.nets.0.0.weight"], after["target_critic.nets.0.0.weight"])
+        assert not torch.equal(
+            before["target_critic.nets.0.0.weight"], after["target_critic.nets.0.0.weight"]
+        )
         assert not any(p.requires_grad for p in policy.target_critic.parameters())
         assert all(p.requires_grad for p in policy.get_optim_params())
     with torch.no_grad():  # LeRobot's held-out eval loss calls forward like this
@@ -206,7 +216,8 @@ def test_training_steps_and_checkpoint(cfg_cls, tiny_dataset, tmp_path):
     a1, a2 = policy.select_action(pre(dict(obs))), loaded.select_action(pre(dict(obs)))
     assert a1.shape == (4, ACTION_DIM) and torch.allclose(a1, a2)
     assert post(a1).abs().max() <= 1.0 + 1e-5
-    with torch.autocast("cpu", dtype=torch.bfloat16):  # lerobot-eval with --policy.use_amp=true; its rollout calls .numpy()
+    # lerobot-eval with --policy.use_amp=true; its rollout calls .numpy()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
         assert policy.select_action(pre(dict(obs))).dtype == torch.float32
     with pytest.raises(ValueError, match="observation.goal"):
         policy.select_action({OBS_STATE: torch.randn(2, STATE_DIM)})
@@ -268,7 +279,8 @@ def test_memory_fed_frames_match_the_loader(action_mode, tiny_dataset):
     batch = pre(next(_batches(tiny_dataset, batch_size=16)))
     frames = policy._training_frames(batch, goals)
     assert [len(x) for x in frames] == [48, 48, 48]
-    assert torch.equal(frames[1][:16], batch[OBS_STATE]) and torch.equal(frames[0][:16], batch["index"].long())
+    assert torch.equal(frames[1][:16], batch[OBS_STATE])
+    assert torch.equal(frames[0][:16], batch["index"].long())
     loss, _ = policy.forward(batch)
     assert loss.shape == ()
     with pytest.raises(ValueError, match="batch_multiplier=1"):  # per-sample losses would not match the batch
@@ -291,7 +303,7 @@ def test_gciql_actor_loss_does_not_train_the_critic(tiny_dataset):
     assert policy.actor.mean_head.weight.grad is not None
 
 
-# --- One eval episode each -----------------------------------------------------------------------------------
+# --- One eval episode each ----------------------------------------------------------------------------------
 def _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post) -> dict:
     """LeRobot's own eval loop on this package's `--env.type=ogbench` env, task 1, no video."""
     from lerobot.envs.factory import make_env_pre_post_processors
@@ -327,7 +339,8 @@ def test_one_eval_episode_on_cube_single(cfg_cls, tiny_dataset):
     policy.select_action = recording
     result = _eval_one_episode_with_lerobot_eval(policy, cfg, pre, post)
     # an untrained policy does not solve the task: the episode runs to OGBench's 200-step time limit, one
-    # action per step, each one 5-dim and finite (normalized actions, un-normalized by the postprocessor after)
+    # action per step, each one 5-dim and finite (normalized actions, un-normalized by the postprocessor
+    # after)
     assert result["pc_success"] == 0.0
     assert len(actions) == 200 and all(a.shape == (1, 5) and torch.isfinite(a).all() for a in actions)
     assert not torch.equal(actions[0], actions[-1])  # it reacted to the changing state

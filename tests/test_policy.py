@@ -62,7 +62,9 @@ def test_training_loss_falls(trained):
     assert last < 0.6 * first, (first, last)
 
 
-def test_train_refine_warmup_trains_with_one_step_then_T_and_a_checkpoint_keeps_the_count(tiny_dataset, tmp_path):
+def test_train_refine_warmup_trains_with_one_step_then_T_and_a_checkpoint_keeps_the_count(
+    tiny_dataset, tmp_path
+):
     """--policy.train_refine_warmup_steps=1: step 0 computes exactly the T = 1 loss, step 1 the T = 2 loss."""
     ds, _ = tiny_dataset
     torch.manual_seed(0)
@@ -96,11 +98,15 @@ def test_train_refine_warmup_trains_with_one_step_then_T_and_a_checkpoint_keeps_
         tiny_config(train_refine_warmup_steps=-1)
 
 
-def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained, held_out_episodes, tiny_dataset):
+def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(
+    trained, held_out_episodes, tiny_dataset
+):
     policy, *_ = trained
     ds, _ = tiny_dataset
     cfg = policy.config
-    normalize = feature_normalizer(ds.meta.stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
+    normalize = feature_normalizer(
+        ds.meta.stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor
+    )
     memory = StateMemory.from_episodes(held_out_episodes)
     torch.manual_seed(0)
     index = torch.randint(0, len(memory), (256,))
@@ -113,7 +119,8 @@ def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained
         before = policy.energy(noisy, free, types)
     from lerobot_near.policies.near.energy import refine
 
-    after_states = refine(policy.energy, noisy, target, free, types, policy.step_size, 1, create_graph=False)[0].states
+    steps = refine(policy.energy, noisy, target, free, types, policy.step_size, 1, create_graph=False)
+    after_states = steps[0].states
     with torch.no_grad():
         after = policy.energy(after_states, free, types)
         err_before = (noisy - target)[free].abs().mean()
@@ -124,7 +131,10 @@ def test_refinement_step_lowers_energy_of_trained_model_on_held_out_data(trained
 
 def _obs(seed=0, batch=2, dim=28):
     g = torch.Generator().manual_seed(seed)
-    return {"observation.state": torch.randn(batch, dim, generator=g), "observation.goal": torch.randn(batch, dim, generator=g)}
+    return {
+        "observation.state": torch.randn(batch, dim, generator=g),
+        "observation.goal": torch.randn(batch, dim, generator=g),
+    }
 
 
 def _rollout_actions(policy, pre, post, n=5, seed=7):
@@ -228,7 +238,9 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
     cfg.output_features = {"action": features["action"]}
     policy = NEaRPolicy(cfg)
     with pytest.raises(RuntimeError, match="dataset_meta=ds.meta"):
-        policy.forward({"observation.state": torch.zeros(2, 28), "action": torch.zeros(2, 5), "index": torch.zeros(2)})
+        policy.forward(
+            {"observation.state": torch.zeros(2, 28), "action": torch.zeros(2, 5), "index": torch.zeros(2)}
+        )
 
 
 @pytest.mark.parametrize(
@@ -253,7 +265,8 @@ def test_forward_without_dataset_explains_how_to_build_the_policy(tiny_dataset):
 def test_config_rejects_bad_knobs(bad, message):
     with pytest.raises(ConfigError, match=message):
         tiny_config(**bad)
-    assert not issubclass(ConfigError, ValueError)  # draccus would swallow its message (lerobot_near/errors.py)
+    # draccus would swallow its message (lerobot_near/errors.py)
+    assert not issubclass(ConfigError, ValueError)
 
 
 @pytest.mark.slow
@@ -261,18 +274,28 @@ def test_lerobot_cli_shows_why_a_config_is_rejected(tmp_path):
     """LeRobot's own commands end with the plugin's reason, not draccus's "Couldn't instantiate"."""
     bin_dir = Path(sys.executable).parent
     runs = {
-        "NEaR needs horizon >= prefix_length + 2": [str(bin_dir / "lerobot-train"), "--policy.type=near",
-                                                    "--policy.horizon=1", "--dataset.repo_id=x/y"],
-        "task_ids [9] must be a non-empty subset": [str(bin_dir / "lerobot-eval"), "--policy.type=near",
-                                                    "--env.type=ogbench", "--env.task_ids=[9]"],
-    }  # fmt: skip
+        "NEaR needs horizon >= prefix_length + 2": [
+            str(bin_dir / "lerobot-train"),
+            "--policy.type=near",
+            "--policy.horizon=1",
+            "--dataset.repo_id=x/y",
+        ],
+        "task_ids [9] must be a non-empty subset": [
+            str(bin_dir / "lerobot-eval"),
+            "--policy.type=near",
+            "--env.type=ogbench",
+            "--env.task_ids=[9]",
+        ],
+    }
     for reason, cmd in runs.items():
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
         assert proc.returncode != 0
         assert reason in "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-3:]), proc.stderr[-2000:]
 
 
-def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tuning(trained, tiny_dataset, tmp_path):
+def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tuning(
+    trained, tiny_dataset, tmp_path
+):
     """What the policy gathers from memory must be normalized exactly as the preprocessor normalizes
     batch states, also after a reload with the overrides lerobot-train applies when fine-tuning."""
     from lerobot.policies.factory import make_pre_post_processors
@@ -290,14 +313,25 @@ def test_memory_states_match_the_preprocessor_and_the_goal_step_survives_fine_tu
             "stats": ds.meta.stats,
         },
     }
-    post_overrides = {"unnormalizer_processor": {"features": cfg.output_features, "norm_map": cfg.normalization_mapping, "stats": ds.meta.stats}}
+    post_overrides = {
+        "unnormalizer_processor": {
+            "features": cfg.output_features,
+            "norm_map": cfg.normalization_mapping,
+            "stats": ds.meta.stats,
+        }
+    }
     pre2, _ = make_pre_post_processors(
-        cfg, pretrained_path=str(tmp_path), preprocessor_overrides=overrides, postprocessor_overrides=post_overrides
+        cfg,
+        pretrained_path=str(tmp_path),
+        preprocessor_overrides=overrides,
+        postprocessor_overrides=post_overrides,
     )
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=32, shuffle=True)))
     for p in (pre, pre2):
         out = p(batch)
-        torch.testing.assert_close(out["observation.state"], policy.memory.states[batch["index"]], rtol=0, atol=1e-5)
+        torch.testing.assert_close(
+            out["observation.state"], policy.memory.states[batch["index"]], rtol=0, atol=1e-5
+        )
         state = batch["observation.state"]
         both = p({"observation.state": state.clone(), "observation.goal": state.clone()})
         assert torch.equal(both["observation.goal"], both["observation.state"])
@@ -313,7 +347,9 @@ def test_ema_update_moves_toward_live_weights_and_is_used_for_acting(tiny_datase
             p.add_(1.0)
     assert policy._acting_modules()[0] is policy.energy  # no update yet: act with the live weights
     policy.update()
-    for before, live, ema in zip(ema_before, policy.energy.parameters(), policy.ema["energy"].parameters(), strict=True):
+    for before, live, ema in zip(
+        ema_before, policy.energy.parameters(), policy.ema["energy"].parameters(), strict=True
+    ):
         torch.testing.assert_close(ema, 0.1 * before + 0.9 * live)  # first decay: min(0.999, 1/10)
     assert policy._acting_modules()[0] is policy.ema["energy"]
     assert all(not p.requires_grad for p in policy.ema.parameters())
@@ -322,7 +358,8 @@ def test_ema_update_moves_toward_live_weights_and_is_used_for_acting(tiny_datase
 
 
 def test_an_ema_checkpoint_acts_with_its_live_weights_when_asked(tiny_dataset, tmp_path):
-    """``--policy.act_with_ema=false`` on a saved EMA checkpoint, as lerobot-eval passes it: the live weights act."""
+    """``--policy.act_with_ema=false`` on a saved EMA checkpoint, as lerobot-eval passes it: the live
+    weights act."""
     from lerobot.configs.policies import PreTrainedConfig
 
     ds, _ = tiny_dataset
@@ -334,7 +371,9 @@ def test_an_ema_checkpoint_acts_with_its_live_weights_when_asked(tiny_dataset, t
     policy.save_pretrained(tmp_path)
     live = [p.clone() for p in policy.energy.parameters()]
     for act_with_ema, expected in ((True, policy.ema["energy"]), (False, policy.energy)):
-        cfg = PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=[f"--act_with_ema={str(act_with_ema).lower()}"])
+        cfg = PreTrainedConfig.from_pretrained(
+            tmp_path, cli_overrides=[f"--act_with_ema={str(act_with_ema).lower()}"]
+        )
         loaded = NEaRPolicy.from_pretrained(tmp_path, config=cfg)
         acting = list(loaded._acting_modules()[0].parameters())
         for got, want in zip(acting, expected.parameters(), strict=True):
@@ -360,7 +399,8 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     after = held_out_errors(policy, pre, str(val.root), n_samples=512)
     assert sorted(after["inverse_dynamics_r2"]) == ["1", "2"]  # j = 1 and the stride (2)
     assert all(len(v) == 5 for v in after["inverse_dynamics_r2"].values())
-    assert after["inverse_dynamics_r2_mean"]["2"] > before["inverse_dynamics_r2_mean"]["2"] + 0.2, (before, after)
+    r2_before, r2_after = (errors["inverse_dynamics_r2_mean"]["2"] for errors in (before, after))
+    assert r2_after > r2_before + 0.2, (before, after)
     plan_before, plan_after = before["plan_next_token_r2"], after["plan_next_token_r2"]
     assert set(plan_after) == {"effector_xyz", "gripper", "cube_xyz", "objects", "all_varying_dims"}
     assert plan_after["all_varying_dims"] > plan_before["all_varying_dims"] + 0.2, (plan_before, plan_after)
@@ -369,8 +409,14 @@ def test_held_out_errors_separate_planner_and_inverse_model(trained, tiny_datase
     policy.save_pretrained(ckpt)
     pre.save_pretrained(ckpt)
     post.save_pretrained(ckpt)
-    result = run_diagnostics(DiagnoseConfig(policy_path=str(ckpt), n_episodes=0, val_dataset_root=str(val.root),
-                                            output_dir=str(tmp_path / "diag")))  # fmt: skip
+    result = run_diagnostics(
+        DiagnoseConfig(
+            policy_path=str(ckpt),
+            n_episodes=0,
+            val_dataset_root=str(val.root),
+            output_dir=str(tmp_path / "diag"),
+        )
+    )
     saved = json.loads((tmp_path / "diag" / "held_out.json").read_text())
     assert saved == result["held_out"]
     for j, r2 in after["inverse_dynamics_r2_mean"].items():  # 2048 samples there, 512 here
@@ -391,7 +437,9 @@ def test_actions_stay_float32_under_bf16_autocast(trained):
 
 def test_episodes_shorter_than_the_window_are_named_at_training_start(tiny_dataset, caplog):
     ds, _ = tiny_dataset  # 120-frame episodes
-    with pytest.raises(ValueError, match=r"spans 121 frames.*all 8.*longest has 120 frames.*--policy.horizon"):
+    with pytest.raises(
+        ValueError, match=r"spans 121 frames.*all 8.*longest has 120 frames.*--policy.horizon"
+    ):
         make_tiny_policy(ds, horizon=16, state_stride=8, n_action_steps=8)
     # a window that fits every episode: nothing said
     with caplog.at_level("WARNING"):
@@ -439,11 +487,14 @@ def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, ca
             diagnostics.main()
         err = capsys.readouterr().err.strip()
         assert exit_info.value.code == 1 and len(err.splitlines()) == 1, err
-        assert err.startswith("error: cannot load a near checkpoint from") and "pretrained_model folder" in err
+        assert (
+            err.startswith("error: cannot load a near checkpoint from") and "pretrained_model folder" in err
+        )
 
 
 def test_processors_saved_under_the_old_step_names_still_load(trained, tmp_path):
-    """Checkpoints written before the shared core name their steps near_input_validator / near_goal_normalizer."""
+    """Checkpoints written before the shared core name their steps near_input_validator /
+    near_goal_normalizer."""
     from lerobot.processor import PolicyProcessorPipeline
 
     _, pre, *_ = trained
@@ -465,13 +516,15 @@ def test_processors_saved_under_the_old_step_names_still_load(trained, tmp_path)
 
 
 def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkeypatch):
-    """With warm_start_alpha, every plan after an episode's first starts from the previous one moved on by the K / stride
-    tokens elapsed, and refines the goal indices around its choice (moved on too, kept in range); a reset or
-    predict_action_chunk plans from noise again."""
+    """With warm_start_alpha, every plan after an episode's first starts from the previous one moved on by
+    the K / stride tokens elapsed, and refines the goal indices around its choice (moved on too, kept in
+    range); a reset or predict_action_chunk plans from noise again."""
     import lerobot_near.policies.near.modeling_near as modeling
 
     ds, _ = tiny_dataset
-    policy, pre, _ = make_tiny_policy(ds, warm_start_alpha=0.5, warm_start_goal_offsets=[-1, 0, 1], n_action_steps=2)
+    policy, pre, _ = make_tiny_policy(
+        ds, warm_start_alpha=0.5, warm_start_goal_offsets=[-1, 0, 1], n_action_steps=2
+    )
     calls, plans = [], []
     original = modeling.plan
 
@@ -487,9 +540,11 @@ def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkey
         for _ in range(3):
             policy.select_action(obs)
     (_, _, _, goals0, *_, init0, _), (_, _, _, goals1, *_, init1, alpha1) = calls
-    assert init0 is None and goals0 == policy.config.planning_goal_indices  # the episode's first plan: from noise
+    # the episode's first plan: from noise
+    assert init0 is None and goals0 == policy.config.planning_goal_indices
     assert alpha1 == 0.5
-    # moved on by one token (K = stride = 2), the last token repeated; the goal indices around the first choice
+    # moved on by one token (K = stride = 2), the last token repeated; the goal indices around the first
+    # choice
     first = plans[0].trajectory
     assert torch.equal(init1, torch.cat([first[:, 1:], first[:, -1:]], dim=1))
     expected_goals = (plans[0].chosen_goal_index[:, None] - 1 + torch.tensor([-1, 0, 1])).clamp(2, 5)
@@ -503,9 +558,9 @@ def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkey
 
 
 def test_lerobot_near_upgrade_makes_a_checkpoint_with_the_retired_fields_load(trained, tmp_path):
-    """Checkpoints saved before the measured-worse variants were removed list their fields (off): LeRobot refuses
-    them; the upgrade drops them from config.json and train_config.json, and refuses a checkpoint that turned one
-    on, naming the revision that runs it, without writing anything."""
+    """Checkpoints saved before the measured-worse variants were removed list their fields (off): LeRobot
+    refuses them; the upgrade drops them from config.json and train_config.json, and refuses a checkpoint that
+    turned one on, naming the revision that runs it, without writing anything."""
     import json
 
     from lerobot.configs import PreTrainedConfig
@@ -517,7 +572,9 @@ def test_lerobot_near_upgrade_makes_a_checkpoint_with_the_retired_fields_load(tr
     policy.save_pretrained(tmp_path)
     config = json.loads((tmp_path / "config.json").read_text())
     (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS}))
-    (tmp_path / "train_config.json").write_text(json.dumps({"policy": {**config, **RETIRED_FIELDS}, "steps": 3}))
+    (tmp_path / "train_config.json").write_text(
+        json.dumps({"policy": {**config, **RETIRED_FIELDS}, "steps": 3})
+    )
     with pytest.raises(Exception, match="not valid for NEaRConfig"):
         PreTrainedConfig.from_pretrained(str(tmp_path))
     assert sorted(upgrade_checkpoint(tmp_path)) == sorted(RETIRED_FIELDS)

@@ -1,5 +1,5 @@
-"""Per-rank draws (core/rank_random.py): a distributed rank draws from a stream of its own, the global stream is
-left as it was, and a single process is unchanged."""
+"""Per-rank draws (core/rank_random.py): a distributed rank draws from a stream of its own, the global
+stream is left as it was, and a single process is unchanged."""
 
 from __future__ import annotations
 
@@ -33,7 +33,8 @@ def test_ranks_draw_their_own_numbers_and_leave_the_global_stream_alone(monkeypa
     r1, r1_after = _draws(1, monkeypatch)
     again, _ = _draws(1, monkeypatch)
     assert not torch.equal(r0, r1) and torch.equal(r1, again)  # per rank, and reproducible
-    assert torch.equal(r0_after, r1_after) and torch.equal(r0_after, plain[:6])  # the global stream is untouched
+    # the global stream is untouched
+    assert torch.equal(r0_after, r1_after) and torch.equal(r0_after, plain[:6])
 
 
 def test_a_near_training_step_draws_per_rank(tiny_dataset, monkeypatch):

@@ -48,11 +48,14 @@ def check_free(
     if not (dest.exists() or dest.is_symlink()):
         return
     if not overwrite:
-        raise OutputExistsError(f"{dest} already exists; pass --overwrite=true to replace it (nothing was written).")
+        raise OutputExistsError(
+            f"{dest} already exists; pass --overwrite=true to replace it (nothing was written)."
+        )
     if replaceable is not None and not replaceable(dest):
         raise OutputExistsError(
-            f"{dest} exists and is not {what}, so --overwrite=true will not replace it (it only replaces what "
-            "this tool wrote): choose another path, or move that one away yourself (nothing was written)."
+            f"{dest} exists and is not {what}, so --overwrite=true will not replace it (it only replaces "
+            "what this tool wrote): choose another path, or move that one away yourself (nothing was "
+            "written)."
         )
 
 
@@ -73,8 +76,8 @@ def _locked(dest: Path) -> Iterator[None]:
     the process dies, however it dies) and removed on release."""
     lock_path = dest.parent / f".{dest.name}.lock"
     busy = OutputLockedError(
-        f"another run is writing {dest} right now (lock {lock_path}); wait for it to finish or choose another "
-        "output path (nothing was written)."
+        f"another run is writing {dest} right now (lock {lock_path}); wait for it to finish or choose "
+        "another output path (nothing was written)."
     )
     with open(lock_path, "a") as f:
         try:
@@ -123,7 +126,10 @@ def recover(dests: Sequence[Path]) -> None:
 
 
 def _write_journal(path: Path, state: str, entries: list[dict]) -> None:
-    record = {"state": state, "entries": [{k: str(v) if isinstance(v, Path) else v for k, v in e.items()} for e in entries]}
+    record = {
+        "state": state,
+        "entries": [{k: str(v) if isinstance(v, Path) else v for k, v in e.items()} for e in entries],
+    }
     write_text_atomic(path, json.dumps(record))
 
 

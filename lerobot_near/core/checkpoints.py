@@ -21,7 +21,9 @@ class StrictWeightsLoading:
         from lerobot.utils.device_utils import resolve_safetensors_device
 
         try:
-            missing, unexpected = load_model(model, model_file, strict=False, device=resolve_safetensors_device(map_location))
+            missing, unexpected = load_model(
+                model, model_file, strict=False, device=resolve_safetensors_device(map_location)
+            )
         except SafetensorError as e:
             raise CheckpointError(
                 f"{model_file} cannot be read ({e}): the file is damaged or incomplete; save or download the "
@@ -34,15 +36,18 @@ class StrictWeightsLoading:
         if missing or unexpected:
             raise CheckpointError(
                 f"{model_file} does not hold the weights of the {cls.name} policy its config.json describes "
-                f"(missing keys: {_some(missing)}; unexpected keys: {_some(unexpected)}): the folder mixes files "
-                "of different checkpoints; use a folder saved by save_pretrained or lerobot-train as a whole."
+                f"(missing keys: {_some(missing)}; unexpected keys: {_some(unexpected)}): the folder mixes "
+                "files of different checkpoints; use a folder saved by save_pretrained or lerobot-train as a "
+                "whole."
             )
         return model
 
 
 def _some(keys, n: int = 6) -> str:
     keys = sorted(keys)
-    return "none" if not keys else ", ".join(keys[:n]) + (f" and {len(keys) - n} more" if len(keys) > n else "")
+    return (
+        "none" if not keys else ", ".join(keys[:n]) + (f" and {len(keys) - n} more" if len(keys) > n else "")
+    )
 
 
 def load_policy(policy_cls, path_or_repo_id: str, **kwargs):
@@ -53,7 +58,13 @@ def load_policy(policy_cls, path_or_repo_id: str, **kwargs):
 
     try:
         return policy_cls.from_pretrained(path_or_repo_id, **kwargs)
-    except (HFValidationError, LocalEntryNotFoundError, OfflineModeIsEnabled, HfHubHTTPError, FileNotFoundError) as e:
+    except (
+        HFValidationError,
+        LocalEntryNotFoundError,
+        OfflineModeIsEnabled,
+        HfHubHTTPError,
+        FileNotFoundError,
+    ) as e:
         if Path(path_or_repo_id).is_dir():
             hint = f"the folder has no readable config.json / model.safetensors ({type(e).__name__}: {e})"
         else:
@@ -71,8 +82,9 @@ TRAIN_CONFIG = "train_config.json"
 
 
 def save_beside_processors(policy, src: Path, dest: Path) -> None:
-    """``policy.save_pretrained(dest)`` plus what ``src`` (the checkpoint it came from) holds beside the weights:
-    the processors (pipeline json and normalizer stats) and the train config, so ``dest`` loads as a whole."""
+    """``policy.save_pretrained(dest)`` plus what ``src`` (the checkpoint it came from) holds beside the
+    weights: the processors (pipeline json and normalizer stats) and the train config, so ``dest`` loads as a
+    whole."""
     policy.save_pretrained(dest)
     for f in Path(src).iterdir():
         if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:

@@ -7,7 +7,8 @@ from collections.abc import Callable
 
 from lerobot_near.core.errors import CheckpointError, ConfigError, DatasetFormatError
 
-# FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError and OutputLockedError.
+# FileNotFoundError covers DatasetNotFoundError; FileExistsError covers OutputExistsError and
+# OutputLockedError.
 EXPECTED_ERRORS = (DatasetFormatError, FileNotFoundError, FileExistsError, CheckpointError, ConfigError)
 
 

@@ -1,11 +1,11 @@
 """Per-rank random draws in data-parallel training.
 
-LeRobot seeds every rank alike (``set_seed(cfg.seed)``), so under DDP each rank would draw the same goal indices,
-corruption levels and noise for its batch slots (NEaR), or the same memory frames and relabelled goals (the
-baselines): N processes would add no diversity. Inside ``rank_draws`` a distributed rank draws from a stream of its
-own, seeded by (a per-step seed that every rank draws alike from Python's ``random``, the rank); torch's global
-stream is restored on leaving, so whatever runs outside (LeRobot's sampler, the RNG state a resume restores) sees
-what it saw before. A single process is left exactly as it was.
+LeRobot seeds every rank alike (``set_seed(cfg.seed)``), so under DDP each rank would draw the same goal
+indices, corruption levels and noise for its batch slots (NEaR), or the same memory frames and relabelled
+goals (the baselines): N processes would add no diversity. Inside ``rank_draws`` a distributed rank draws
+from a stream of its own, seeded by (a per-step seed that every rank draws alike from Python's ``random``,
+the rank); torch's global stream is restored on leaving, so whatever runs outside (LeRobot's sampler, the
+RNG state a resume restores) sees what it saw before. A single process is left exactly as it was.
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ def rank_draws(device: torch.device | str) -> Iterator[None]:
 
 
 def with_rank_draws(forward):
-    """Decorates a policy's ``forward(batch, ...)``: its draws are the rank's own (``rank_draws`` on the batch's
-    state device)."""
+    """Decorates a policy's ``forward(batch, ...)``: its draws are the rank's own (``rank_draws`` on the
+    batch's state device)."""
 
     @functools.wraps(forward)
     def wrapper(self, batch, *args, **kwargs):

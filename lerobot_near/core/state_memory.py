@@ -45,7 +45,9 @@ class StateMemory:
         root = Path(meta.root)
         files = sorted((root / "data").glob("**/*.parquet"))
         if not files:
-            raise FileNotFoundError(f"No parquet data files under {root / 'data'}; is {root} a LeRobotDataset?")
+            raise FileNotFoundError(
+                f"No parquet data files under {root / 'data'}; is {root} a LeRobotDataset?"
+            )
         index_parts, state_parts = [], []
         for f in files:
             table = pq.read_table(f, columns=["index", key])
@@ -86,7 +88,8 @@ class StateMemory:
 
     def respread(self, index: torch.Tensor, span_from: int, span_to: int) -> torch.Tensor:
         """Map frames drawn uniformly among those with ``span_from`` frames after them in their episode to
-        frames spread evenly over those with ``span_to`` after them (the episode's first frame if none has)."""
+        frames spread evenly over those with ``span_to`` after them (the episode's first frame if none
+        has)."""
         index = index.long()
         start, end = self.episode_start[index], self.episode_end[index]
         n_from = (end - start - span_from).clamp(min=1)

@@ -1,6 +1,6 @@
-"""The policies this plugin registers with LeRobot: ``near``, ``near_graph`` (NEaR under a far-goal graph) and OGBench's goal-conditioned baselines
-``gcbc`` and ``gciql``, for side-by-side runs. Each lives in its own package (``configuration_*``,
-``modeling_*``, ``processor_*``); all of them stand on ``lerobot_near.core``.
+"""The policies this plugin registers with LeRobot: ``near``, ``near_graph`` (NEaR under a far-goal graph)
+and OGBench's goal-conditioned baselines ``gcbc`` and ``gciql``, for side-by-side runs. Each lives in its own
+package (``configuration_*``, ``modeling_*``, ``processor_*``); all of them stand on ``lerobot_near.core``.
 """
 
 from lerobot_near.policies.gcbc import GCBCConfig, make_gcbc_pre_post_processors

@@ -11,8 +11,9 @@ the cube-single lines of ``impls/hyperparameters.sh``:
   current frame else -1 (``gc_negative``), mask = 0 on that success (index equality, as OGBench);
 * actor: Gaussian, constant std, on future-uniform goals, trained by DDPG+BC:
   -min_i Q_i(s, g, clip(mu)) / mean|Q| (critic parameters held fixed) - alpha * log pi(a | s, g);
-  alpha = 1.0 on cube-single-play, 0.03 on cube-single-noisy, set by the shipped configs as OGBench sets them on
-  its command line (the agent's own default is 0.3). AWR (``actor_loss="awr"``, alpha = inverse temperature) is available as in the reference.
+  alpha = 1.0 on cube-single-play, 0.03 on cube-single-noisy, set by the shipped configs as OGBench sets
+  them on its command line (the agent's own default is 0.3). AWR (``actor_loss="awr"``, alpha = inverse
+  temperature) is available as in the reference.
 * one Adam (lr 3e-4) over value, critics and actor on the summed loss; eval takes the mean action, clipped.
 
 Deliberate differences from the reference:
@@ -65,7 +66,8 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
     gc_negative: bool = True
 
     # --- Value goals (OGBench GCDataset) -----------------------------------------------------------------
-    # Current goals give the only successes (reward 0) and anchor V(g, g) = 0; random goals teach -1 / (1 - gamma).
+    # Current goals give the only successes (reward 0) and anchor V(g, g) = 0; random goals teach
+    # -1 / (1 - gamma).
     value_p_curgoal: float = 0.2
     value_p_trajgoal: float = 0.5
     value_p_randomgoal: float = 0.3
@@ -95,4 +97,6 @@ class GCIQLConfig(GoalConditionedBaselineConfig):
 
     @property
     def value_goal_mix(self) -> GoalMix:
-        return GoalMix(self.value_p_curgoal, self.value_p_trajgoal, self.value_p_randomgoal, self.value_geom_sample)
+        return GoalMix(
+            self.value_p_curgoal, self.value_p_trajgoal, self.value_p_randomgoal, self.value_geom_sample
+        )

@@ -8,8 +8,8 @@ the project's method notes (IRED/EBT-style energy, Diffusion-Veteran-style strid
 
 Departures from the paper's description (measured effects: benchmarks/reports/README.md):
 
-* ``energy_head="ae"``: E = 0.5 ||s - f(s; M)||^2, a scalar energy built from a denoiser's output, instead of a
-  linear scalar head (``"scalar"``, kept as an option): O(1) gradients at initialisation, bounded below.
+* ``energy_head="ae"``: E = 0.5 ||s - f(s; M)||^2, a scalar energy built from a denoiser's output, instead of
+  a linear scalar head (``"scalar"``, kept as an option): O(1) gradients at initialisation, bounded below.
 * ``goal_groups=["objects"]``: the shipped configs clamp only the goal's object state (cube positions, button
   states, drawer and window: what OGBench's success tests read), not every dim, since OGBench's goal states
   carry a random arm pose that the task does not ask for.
@@ -40,15 +40,24 @@ from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
 from lerobot_near.policies.near.energy import ENERGY_GRADS
 
 ENERGY_HEADS = ("ae", "scalar")
-# Fields of the variants removed after they measured worse (the git tag near-variants-measured has them), with the
-# value that meant "off": lerobot-near-upgrade drops them from a checkpoint saved with them (LeRobot refuses unknown
-# fields), and names the revision that runs one trained with a variant on.
+# Fields of the variants removed after they measured worse (the git tag near-variants-measured has them),
+# with the value that meant "off": lerobot-near-upgrade drops them from a checkpoint saved with them (LeRobot
+# refuses unknown fields), and names the revision that runs one trained with a variant on.
 RETIRED_FIELDS = {
-    "future_offsets": None, "coarse_stride": None, "coarse_batch_fraction": 0.5, "waypoint_index": 2,
-    "waypoint_goal_prob": 0.25, "far_goal_prob": 0.0, "far_goal_max_offset": 400, "object_subgoals": False,
-    "subgoal_prob": 0.5, "subgoal_commit": False, "subgoal_dims": None, "subgoal_radii": None,
+    "future_offsets": None,
+    "coarse_stride": None,
+    "coarse_batch_fraction": 0.5,
+    "waypoint_index": 2,
+    "waypoint_goal_prob": 0.25,
+    "far_goal_prob": 0.0,
+    "far_goal_max_offset": 400,
+    "object_subgoals": False,
+    "subgoal_prob": 0.5,
+    "subgoal_commit": False,
+    "subgoal_dims": None,
+    "subgoal_radii": None,
     "subgoal_state_scale": None,
-}  # fmt: skip
+}
 RETIRED_SWITCHES = ("future_offsets", "coarse_stride", "far_goal_prob", "object_subgoals")
 
 
@@ -78,8 +87,9 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # T gradient steps per training sample; 2 is the EBT default and the cost grows linearly with it.
     num_train_refine_steps: int = 2
     # Optimizer steps trained with T = 1 before num_train_refine_steps applies (0: none). T = 1 costs half the
-    # step and learns faster early; T = 2 ends higher (benchmarks/reports/cpu-1h/ablations.md). The policy counts
-    # its own optimizer steps in a checkpointed buffer, so a resumed run keeps its place in the schedule.
+    # step and learns faster early; T = 2 ends higher (benchmarks/reports/cpu-1h/ablations.md). The policy
+    # counts its own optimizer steps in a checkpointed buffer, so a resumed run keeps its place in the
+    # schedule.
     train_refine_warmup_steps: int = 0
     # T at inference; sweep it at eval time (cheap) with --policy.num_inference_refine_steps.
     num_inference_refine_steps: int = 2
@@ -100,7 +110,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # "scalar": E = sum_k w . h_k with a zero-initialised head (EBT style; needs a large eta).
     energy_head: str = "ae"
     dim_model: int = 128
-    # The shipped recipe: 2 layers at lr 1e-3 beat 4 at 3e-4 on cube-single for the same hour (benchmarks/reports/).
+    # The shipped recipe: 2 layers at lr 1e-3 beat 4 at 3e-4 on cube-single for the same hour
+    # (benchmarks/reports/).
     n_layers: int = 2
     n_heads: int = 4
     dim_feedforward: int = 512
@@ -131,10 +142,10 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # goal_dims when lerobot-train builds the policy on a dataset, so the saved config holds both.
     goal_groups: list[str] | None = None
 
-    # Warm-started replanning (a departure, for planning speed; None: every plan starts from noise, Eq. 9). With
-    # alpha in (0, 1), a replanning call after the episode's first starts its free states at
-    # sqrt(alpha) s_prev + sqrt(1 - alpha) eps, s_prev the previous plan moved on by the tokens elapsed since (the
-    # corruption of Eq. 3, which training draws alpha for), so fewer refinement steps can do.
+    # Warm-started replanning (a departure, for planning speed; None: every plan starts from noise, Eq. 9).
+    # With alpha in (0, 1), a replanning call after the episode's first starts its free states at
+    # sqrt(alpha) s_prev + sqrt(1 - alpha) eps, s_prev the previous plan moved on by the tokens elapsed since
+    # (the corruption of Eq. 3, which training draws alpha for), so fewer refinement steps can do.
     warm_start_alpha: float | None = None
     # ... and refines only these goal indices relative to the previous plan's, moved on the same way.
     warm_start_goal_offsets: list[int] = field(default_factory=lambda: [-1, 0, 1])
@@ -146,8 +157,9 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # EMA decay, warmed up as min(decay, (1 + n) / (10 + n)) so brief runs are not dominated by the init.
     ema_decay: float = 0.999
     # False: plan and act with the live weights, which an EMA checkpoint holds beside the average, so one run
-    # can be evaluated both ways (``lerobot-eval --policy.path=<ckpt> --policy.act_with_ema=false``), the EMA's
-    # measured effect: with the warm-up above, the average after n steps spans about the last n / 9 of them.
+    # can be evaluated both ways (``lerobot-eval --policy.path=<ckpt> --policy.act_with_ema=false``), the
+    # EMA's measured effect: with the warm-up above, the average after n steps spans about the last n / 9 of
+    # them.
     act_with_ema: bool = True
 
     # --- Normalization ----------------------------------------------------------------------------------
@@ -198,8 +210,8 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError("num_train_refine_steps and num_inference_refine_steps must be >= 1.")
         if self.train_refine_warmup_steps < 0:
             raise ConfigError(
-                f"train_refine_warmup_steps must be >= 0 (0: T = num_train_refine_steps from the first step), "
-                f"got {self.train_refine_warmup_steps}."
+                "train_refine_warmup_steps must be >= 0 (0: T = num_train_refine_steps from the first "
+                f"step), got {self.train_refine_warmup_steps}."
             )
         if not 1 <= self.n_action_steps:
             raise ConfigError(f"n_action_steps must be >= 1, got {self.n_action_steps}.")
@@ -207,13 +219,13 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             raise ConfigError(f"pure_noise_prob must be in [0, 1], got {self.pure_noise_prob}.")
         if self.samples_per_candidate < 1:
             raise ConfigError(f"samples_per_candidate must be >= 1, got {self.samples_per_candidate}.")
-        # Between replanning calls the policy heads for the next planned token, at most state_stride steps away
-        # (the inverse model's gaps), as long as the plan has one.
+        # Between replanning calls the policy heads for the next planned token, at most state_stride steps
+        # away (the inverse model's gaps), as long as the plan has one.
         span = self.token_offsets[-1]
         if self.n_action_steps > span:
             raise ConfigError(
-                f"n_action_steps={self.n_action_steps} is longer than the plan ({span} env steps), so the policy "
-                f"would act past its plan: use <= {span}."
+                f"n_action_steps={self.n_action_steps} is longer than the plan ({span} env steps), so the "
+                f"policy would act past its plan: use <= {span}."
             )
         if self.warm_start_alpha is not None:
             self._check_warm_start()
@@ -229,14 +241,18 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
 
     def _check_warm_start(self) -> None:
         if not 0.0 < self.warm_start_alpha < 1.0:
-            raise ConfigError(f"warm_start_alpha must be in (0, 1) (or None: no warm start), got {self.warm_start_alpha}.")
+            raise ConfigError(
+                f"warm_start_alpha must be in (0, 1) (or None: no warm start), got {self.warm_start_alpha}."
+            )
         if self.n_action_steps % self.state_stride:
             raise ConfigError(
-                "warm_start_alpha moves the previous plan on by whole tokens: it needs n_action_steps a multiple of "
-                f"state_stride={self.state_stride} (got n_action_steps={self.n_action_steps})."
+                "warm_start_alpha moves the previous plan on by whole tokens: it needs n_action_steps a "
+                f"multiple of state_stride={self.state_stride} (got n_action_steps={self.n_action_steps})."
             )
         if not self.warm_start_goal_offsets:
-            raise ConfigError("warm_start_goal_offsets must name at least one goal index offset, e.g. [-1, 0, 1].")
+            raise ConfigError(
+                "warm_start_goal_offsets must name at least one goal index offset, e.g. [-1, 0, 1]."
+            )
 
     # --- Derived -------------------------------------------------------------------------------------
     @property
@@ -304,7 +320,9 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         try:
             dims = dims_of_groups(list(names), self.goal_groups)
         except KeyError as e:
-            raise ConfigError(f"goal_groups={self.goal_groups} do not fit this dataset: {e.args[0]}.") from None
+            raise ConfigError(
+                f"goal_groups={self.goal_groups} do not fit this dataset: {e.args[0]}."
+            ) from None
         if self.goal_dims is not None and sorted(self.goal_dims) != dims:
             raise ConfigError(
                 f"goal_dims={self.goal_dims} and goal_groups={self.goal_groups} disagree on this dataset "
@@ -316,27 +334,29 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
         self.check_state_and_action("plans over states")
         if self.goal_groups and self.goal_dims is None:
             raise ConfigError(
-                f"goal_groups={self.goal_groups} are resolved against a dataset's dim names when lerobot-train "
-                "builds the policy; without a dataset give --policy.goal_dims (a list of state dims) instead."
+                f"goal_groups={self.goal_groups} are resolved against a dataset's dim names when "
+                "lerobot-train builds the policy; without a dataset give --policy.goal_dims (a list of state "
+                "dims) instead."
             )
         if self.goal_dims is not None:
             bad = [d for d in self.goal_dims if not 0 <= d < self.state_dim]
             if bad or not self.goal_dims:
                 raise ConfigError(
-                    f"goal_dims={self.goal_dims} must be a non-empty list of state dims in [0, {self.state_dim}) "
-                    f"(this policy's states have {self.state_dim} dims: does the config belong to another env?)."
+                    f"goal_dims={self.goal_dims} must be a non-empty list of state dims in "
+                    f"[0, {self.state_dim}) (this policy's states have {self.state_dim} dims: does the "
+                    "config belong to another env?)."
                 )
 
 
-
 def drop_retired_fields(config: dict) -> tuple[dict, list[str]]:
-    """A saved NEaR config (config.json's dict) without RETIRED_FIELDS, and the names dropped; a ConfigError that
-    names the revision to use when one of those variants is on."""
+    """A saved NEaR config (config.json's dict) without RETIRED_FIELDS, and the names dropped; a ConfigError
+    that names the revision to use when one of those variants is on."""
     used = [k for k in RETIRED_SWITCHES if config.get(k) not in (None, 0, False, RETIRED_FIELDS[k])]
     if used:
         raise ConfigError(
-            f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or resume it "
-            "with the revision tagged near-variants-measured (git checkout near-variants-measured)."
+            f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or "
+            "resume it with the revision tagged near-variants-measured (git checkout "
+            "near-variants-measured)."
         )
     dropped = [k for k in config if k in RETIRED_FIELDS]
     return {k: v for k, v in config.items() if k not in RETIRED_FIELDS}, dropped

@@ -44,7 +44,8 @@ class SelfAttention(nn.Module):
         q, k, v = self.qkv(x).view(b, n, 3, self.n_heads, d // self.n_heads).permute(2, 0, 3, 1, 4)
         attn = torch.softmax(q @ k.transpose(-2, -1) / math.sqrt(q.shape[-1]), dim=-1)
         attn = F.dropout(attn, self.dropout, self.training)
-        return self.proj((attn @ v).transpose(1, 2).reshape(b, n, d)), (q, k, v, attn, 1.0 / math.sqrt(q.shape[-1]))
+        out = self.proj((attn @ v).transpose(1, 2).reshape(b, n, d))
+        return out, (q, k, v, attn, 1.0 / math.sqrt(q.shape[-1]))
 
     def vjp(self, grad_out: Tensor, saved: tuple) -> Tensor:
         """d(out)/d(x)^T grad_out, as differentiable ops."""
@@ -258,7 +259,9 @@ def refine(
         raise ValueError(f"energy_grad must be one of {ENERGY_GRADS}, got {energy_grad!r}")
     steps = []
     analytic = energy_grad != "autograd" and energy.has_analytic_grad
-    energy_and_grad = _compiled_energy_and_grad() if energy_grad == "compiled" else TrajectoryEnergy.energy_and_grad
+    energy_and_grad = (
+        _compiled_energy_and_grad() if energy_grad == "compiled" else TrajectoryEnergy.energy_and_grad
+    )
     with torch.set_grad_enabled(create_graph) if analytic else torch.enable_grad():
         for _ in range(n_steps):
             x = states.detach()

@@ -69,14 +69,18 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         self._action_targets = [config.next_token(s) for s in range(config.n_action_steps)]
         if config.use_ema:
             self.ema = nn.ModuleDict(
-                {"energy": copy.deepcopy(self.energy), "inverse_dynamics": copy.deepcopy(self.inverse_dynamics)}
+                {
+                    "energy": copy.deepcopy(self.energy),
+                    "inverse_dynamics": copy.deepcopy(self.inverse_dynamics),
+                }
             ).requires_grad_(False)
             self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         if config.train_refine_warmup_steps:
-            # Optimizer steps taken so far, for the T schedule; a buffer so a checkpoint (and resume) carries it.
+            # Optimizer steps taken so far, for the T schedule; a buffer so a checkpoint (and resume) carries
+            # it.
             self.register_buffer("optimizer_updates", torch.zeros((), dtype=torch.long))
-        # The counters as Python ints, read from their buffers once after a load, so that no step or plan waits on
-        # the device to read them (a host sync each on a GPU).
+        # The counters as Python ints, read from their buffers once after a load, so that no step or plan
+        # waits on the device to read them (a host sync each on a GPU).
         self._counts: dict[str, int] | None = None
         self.register_load_state_dict_post_hook(lambda module, _: setattr(module, "_counts", None))
         # Training data: a plain attribute, not a buffer, so checkpoints stay small and DDP never
@@ -96,8 +100,9 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         if not short:
             return
         what = (
-            f"NEaR's window spans {need} frames (its last token's offset {cfg.drop_n_last_frames} + 1), but episode(s) "
-            f"{short[:10]}{' ...' if len(short) > 10 else ''} of {dataset_meta.repo_id} are shorter"
+            f"NEaR's window spans {need} frames (its last token's offset {cfg.drop_n_last_frames} + 1), "
+            f"but episode(s) {short[:10]}{' ...' if len(short) > 10 else ''} of {dataset_meta.repo_id} are "
+            "shorter"
         )
         fix = (
             "lower --policy.horizon or --policy.state_stride, or collect longer episodes "
@@ -105,7 +110,13 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         )
         if len(short) == len(lengths):
             raise ValueError(f"{what} (all {len(lengths)}; the longest has {lengths.max()} frames): {fix}.")
-        logger.warning("%s: they are skipped in training (%d of %d); to use them, %s.", what, len(short), len(lengths), fix)
+        logger.warning(
+            "%s: they are skipped in training (%d of %d); to use them, %s.",
+            what,
+            len(short),
+            len(lengths),
+            fix,
+        )
 
     def _load_memory(self, dataset_meta, dataset_stats) -> StateMemory:
         self._check_episode_lengths(dataset_meta)
@@ -133,8 +144,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
 
     @torch.no_grad()
     def update(self):
-        """After every optimizer step (lerobot-train calls it): count the step for the T schedule, and move the
-        EMA weights toward the live ones."""
+        """After every optimizer step (lerobot-train calls it): count the step for the T schedule, and move
+        the EMA weights toward the live ones."""
         counts = self.counts
         if self.config.train_refine_warmup_steps:
             self.optimizer_updates += 1
@@ -158,7 +169,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
 
     @property
     def train_refine_steps(self) -> int:
-        """T for the next training step: 1 during ``train_refine_warmup_steps``, then ``num_train_refine_steps``."""
+        """T for the next training step: 1 during ``train_refine_warmup_steps``, then
+        ``num_train_refine_steps``."""
         cfg = self.config
         if cfg.train_refine_warmup_steps and self.counts["optimizer_updates"] < cfg.train_refine_warmup_steps:
             return 1
@@ -196,11 +208,15 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         target = memory.gather(index, self.token_offsets)  # (B, L, D)
         lo, hi = cfg.goal_index_bounds
         goal_index = torch.randint(lo, hi + 1, (b,), device=device)
-        free, token_types = boundary_mask(goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, self.goal_dim_mask)
+        free, token_types = boundary_mask(
+            goal_index, cfg.horizon, cfg.state_dim, cfg.prefix_length, self.goal_dim_mask
+        )
 
         # Eq. 3: corrupt the free states, alpha ~ logit-normal, with a share of pure noise (alpha = 0).
         alpha = torch.sigmoid(cfg.alpha_logit_mean + cfg.alpha_logit_std * torch.randn(b, device=device))
-        alpha = torch.where(torch.rand(b, device=device) < cfg.pure_noise_prob, torch.zeros_like(alpha), alpha)
+        alpha = torch.where(
+            torch.rand(b, device=device) < cfg.pure_noise_prob, torch.zeros_like(alpha), alpha
+        )
         alpha = alpha[:, None, None]
         noisy = alpha.sqrt() * target + (1 - alpha).sqrt() * torch.randn_like(target)
         start = torch.where(free, noisy, target)
@@ -208,13 +224,21 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         # Eq. 4-6: T refinement steps, Smooth L1 on the free elements after every step, summed over steps.
         n_refine = self.train_refine_steps if self.training else cfg.num_train_refine_steps
         steps = refine(
-            self.energy, start, target, free, token_types, self.step_size,
-            n_refine, create_graph=self.training, energy_grad=cfg.energy_grad,
-        )  # fmt: skip
+            self.energy,
+            start,
+            target,
+            free,
+            token_types,
+            self.step_size,
+            n_refine,
+            create_graph=self.training,
+            energy_grad=cfg.energy_grad,
+        )
         weight = free.to(state.dtype)
         n_free = weight.sum(dim=(1, 2))
+        beta = cfg.smooth_l1_beta
         near_loss = sum(
-            (F.smooth_l1_loss(s.states, target, reduction="none", beta=cfg.smooth_l1_beta) * weight).sum(dim=(1, 2))
+            (F.smooth_l1_loss(s.states, target, reduction="none", beta=beta) * weight).sum(dim=(1, 2))
             / n_free
             for s in steps
         )
@@ -226,11 +250,17 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         action_loss = F.mse_loss(predicted, action, reduction="none").mean(dim=1)
 
         loss = near_loss + cfg.action_loss_weight * action_loss  # Eq. 8
-        # E at the first step's input minus E at the last step's input (> 0: refinement descends). One copy to the
-        # host for all of them: the step's only sync on a GPU.
+        # E at the first step's input minus E at the last step's input (> 0: refinement descends). One copy to
+        # the host for all of them: the step's only sync on a GPU.
         names = ("near_loss", "action_loss", "energy_drop", "energy", "energy_grad_norm", "step_size")
-        values = (near_loss.mean(), action_loss.mean(), (steps[0].energy - steps[-1].energy).mean(),
-                  steps[0].energy.mean(), steps[0].grad_norm.mean(), self.step_size)  # fmt: skip
+        values = (
+            near_loss.mean(),
+            action_loss.mean(),
+            (steps[0].energy - steps[-1].energy).mean(),
+            steps[0].energy.mean(),
+            steps[0].grad_norm.mean(),
+            self.step_size,
+        )
         logs = dict(zip(names, torch.stack([v.detach().float() for v in values]).tolist(), strict=True))
         logs["refine_steps"] = n_refine
         return (loss.mean() if reduction == "mean" else loss), logs
@@ -243,7 +273,9 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         self._plan: Plan | None = None
         self._steps_since_plan = 0
         self._episode_step = 0
-        self._history: deque[Tensor] = deque(maxlen=(self.config.prefix_length - 1) * self.config.state_stride + 1)
+        self._history: deque[Tensor] = deque(
+            maxlen=(self.config.prefix_length - 1) * self.config.state_stride + 1
+        )
         # One entry per replanning call: what Fig. 4 (energy over t_g) and Fig. 5 (chosen t_g) plot.
         self.plan_log: list[dict] = []
 
@@ -259,8 +291,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         d = self.config.state_dim
         if state.shape[-1] != d or goal.shape[-1] != d or state.dim() != 2 or goal.shape != state.shape:
             raise ValueError(
-                f"NEaR expects {OBS_STATE} and {OBS_GOAL} of shape (B, {d}) (the checkpoint's state size), got "
-                f"{tuple(state.shape)} and {tuple(goal.shape)}."
+                f"NEaR expects {OBS_STATE} and {OBS_GOAL} of shape (B, {d}) (the checkpoint's state size), "
+                f"got {tuple(state.shape)} and {tuple(goal.shape)}."
             )
         return state, goal
 
@@ -274,8 +306,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         return torch.stack(tokens, dim=1)
 
     def _make_plan(self, goal: Tensor, previous: Plan | None = None) -> Plan:
-        """The plan from the current state history; ``previous`` (the last plan of this episode) warm-starts it
-        when ``warm_start_alpha`` is set."""
+        """The plan from the current state history; ``previous`` (the last plan of this episode) warm-starts
+        it when ``warm_start_alpha`` is set."""
         cfg = self.config
         # lerobot-eval runs select_action under inference_mode, which forbids the autograd that the
         # refinement needs: leave it and work on ordinary copies of the inputs.
@@ -288,18 +320,22 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             return self._plan_toward(prefix, goal, cfg.planning_goal_indices, goal_dims)
 
     def _warm_start(self, previous: Plan) -> tuple[Tensor, Tensor]:
-        """The previous plan moved on by the tokens elapsed since (its last token repeated at the end), and the
-        goal indices around its own, moved on the same way and kept among the planning candidates."""
+        """The previous plan moved on by the tokens elapsed since (its last token repeated at the end), and
+        the goal indices around its own, moved on the same way and kept among the planning candidates."""
         cfg = self.config
         shift = cfg.n_action_steps // cfg.state_stride
         trajectory = previous.trajectory
         init = torch.cat([trajectory[:, shift:], trajectory[:, -1:].expand(-1, shift, -1)], dim=1)
         offsets = torch.as_tensor(cfg.warm_start_goal_offsets, device=trajectory.device)
         allowed = cfg.planning_goal_indices
-        goal_indices = (previous.chosen_goal_index[:, None] - shift + offsets).clamp(min(allowed), max(allowed))
+        goal_indices = (previous.chosen_goal_index[:, None] - shift + offsets).clamp(
+            min(allowed), max(allowed)
+        )
         return init, goal_indices
 
-    def _plan_toward(self, prefix: Tensor, goal: Tensor, goal_indices, goal_dims, init: Tensor | None = None) -> Plan:
+    def _plan_toward(
+        self, prefix: Tensor, goal: Tensor, goal_indices, goal_dims, init: Tensor | None = None
+    ) -> Plan:
         cfg = self.config
         return plan(
             self._acting_modules()[0],

@@ -40,9 +40,9 @@ def plan(
 ) -> Plan:
     """prefix (B, P, D) and goal (B, D), normalized -> the minimum-energy plan per row.
 
-    ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,): the goal's fixed dims
-    (None: all). ``init`` (B, L, D):
-    free states start at sqrt(init_alpha) init + sqrt(1 - init_alpha) eps (a warm start) instead of noise."""
+    ``goal_indices``: the candidate t_g, shared (C,) or per row (B, C). ``goal_dims`` (D,): the goal's fixed
+    dims (None: all). ``init`` (B, L, D): free states start at
+    sqrt(init_alpha) init + sqrt(1 - init_alpha) eps (a warm start) instead of noise."""
     b, p, d = prefix.shape
     candidates = torch.as_tensor(goal_indices, device=prefix.device)
     per_row = candidates.expand(b, -1) if candidates.dim() == 1 else candidates
@@ -57,8 +57,17 @@ def plan(
     if init is not None:
         noise = init_alpha**0.5 * init.repeat_interleave(c * n, dim=0) + (1 - init_alpha) ** 0.5 * noise
     start = torch.where(free, noise, fixed)
-    final = refine(energy, start, fixed, free, token_types, step_size, n_steps, create_graph=False,
-                   energy_grad=energy_grad)[-1].states
+    final = refine(
+        energy,
+        start,
+        fixed,
+        free,
+        token_types,
+        step_size,
+        n_steps,
+        create_graph=False,
+        energy_grad=energy_grad,
+    )[-1].states
     with torch.no_grad():
         final_energy = energy(final, free, token_types).view(b, c * n)
     best = final_energy.argmin(dim=1)  # Eq. 12

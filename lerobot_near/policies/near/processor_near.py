@@ -12,5 +12,6 @@ from lerobot_near.policies.near.configuration_near import NEaRConfig
 
 
 def make_near_pre_post_processors(config: NEaRConfig, dataset_stats: dict[str, dict[str, Any]] | None = None):
-    """Validate inputs, normalize state / goal / action per ``normalization_mapping``; un-normalize actions."""
+    """Validate inputs, normalize state / goal / action per ``normalization_mapping``; un-normalize
+    actions."""
     return make_goal_conditioned_pre_post_processors(config, dataset_stats)

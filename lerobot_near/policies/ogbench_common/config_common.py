@@ -35,12 +35,12 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # Discount: the RL discount for GCIQL, and the geometric goal-offset parameter for both.
     discount: float = 0.99
 
-    # --- Memory-fed batches ----------------------------------------------------------------------------------
+    # --- Memory-fed batches ---------------------------------------------------------------------------------
     # Each training step uses batch_size x batch_multiplier frames: LeRobot's loader delivers batch_size, and
     # the rest are drawn uniformly (with replacement, like OGBench's sampler) from the in-memory dataset and
     # normalized exactly like the batch. LeRobot's per-frame loader cost is most of a baseline MLP step
-    # (benchmarks/reports/cpu-1h/README.md), so k > 1 cuts the wait k-fold. LeRobot's own logs count batch_size samples per
-    # step; the samples a step trains on are batch_size x batch_multiplier.
+    # (benchmarks/reports/cpu-1h/README.md), so k > 1 cuts the wait k-fold. LeRobot's own logs count
+    # batch_size samples per step; the samples a step trains on are batch_size x batch_multiplier.
     batch_multiplier: int = 1
 
     # --- Normalization --------------------------------------------------------------------------------------
@@ -52,8 +52,9 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             "ACTION": NormalizationMode.MIN_MAX,
         }
     )
-    # Optimizer: OGBench's optax.adam(3e-4), no weight decay, no clipping, no schedule: MemoryFedPolicyConfig's
-    # defaults (state_std_floor, optimizer_lr/betas/grad_clip_norm, push_to_hub=False) as they are.
+    # Optimizer: OGBench's optax.adam(3e-4), no weight decay, no clipping, no schedule:
+    # MemoryFedPolicyConfig's defaults (state_std_floor, optimizer_lr/betas/grad_clip_norm,
+    # push_to_hub=False) as they are.
 
     def __post_init__(self):
         super().__post_init__()
@@ -68,14 +69,16 @@ class GoalConditionedBaselineConfig(MemoryFedPolicyConfig, PreTrainedConfig):
     # --- Derived -------------------------------------------------------------------------------------------
     @property
     def actor_goal_mix(self) -> GoalMix:
-        return GoalMix(self.actor_p_curgoal, self.actor_p_trajgoal, self.actor_p_randomgoal, self.actor_geom_sample)
+        return GoalMix(
+            self.actor_p_curgoal, self.actor_p_trajgoal, self.actor_p_randomgoal, self.actor_geom_sample
+        )
 
     @property
     def drop_n_last_frames(self) -> int:
         # OGBench never samples an episode's last row (it is only a next observation; `valids` = 0 there).
         return 1
 
-    # --- LeRobot contract ------------------------------------------------------------------------------------
+    # --- LeRobot contract -----------------------------------------------------------------------------------
     def get_optimizer_preset(self) -> AdamConfig:
         return AdamConfig(
             lr=self.optimizer_lr,

@@ -26,7 +26,9 @@ class MLP(nn.Sequential):
     """Linear layers of sizes ``dims``; GELU (then LayerNorm if asked) after each but the last,
     and after the last too when ``activate_final``."""
 
-    def __init__(self, in_dim: int, dims: Sequence[int], activate_final: bool = False, layer_norm: bool = False):
+    def __init__(
+        self, in_dim: int, dims: Sequence[int], activate_final: bool = False, layer_norm: bool = False
+    ):
         layers: list[nn.Module] = []
         for i, size in enumerate(dims):
             layers.append(_variance_scaling_(nn.Linear(in_dim, size), 1.0))
@@ -81,7 +83,9 @@ class GCValue(nn.Module):
 
     def __init__(self, in_dim: int, hidden_dims: Sequence[int], layer_norm: bool = True, ensemble: int = 1):
         super().__init__()
-        self.nets = nn.ModuleList(MLP(in_dim, (*hidden_dims, 1), layer_norm=layer_norm) for _ in range(ensemble))
+        self.nets = nn.ModuleList(
+            MLP(in_dim, (*hidden_dims, 1), layer_norm=layer_norm) for _ in range(ensemble)
+        )
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         """(B,) for a single net, (ensemble, B) for an ensemble."""
