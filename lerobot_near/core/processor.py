@@ -9,6 +9,7 @@ here, once per batch, and nowhere else on the acting path.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -67,12 +68,10 @@ def feature_normalizer(
 def _on_device(*tensors: torch.Tensor):
     """device -> ``tensors`` on that device, each device's copy made once: the baselines normalize what they
     gather from memory at every training step, and a blocking copy to a GPU is a host sync."""
-    copies = {tensors[0].device: tensors}
 
+    @functools.cache
     def on(device: torch.device) -> tuple[torch.Tensor, ...]:
-        if device not in copies:
-            copies[device] = tuple(t.to(device) for t in tensors)
-        return copies[device]
+        return tuple(t.to(device) for t in tensors)
 
     return on
 

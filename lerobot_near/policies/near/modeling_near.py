@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.host_logs import host_logs
 from lerobot_near.core.precision import bf16_if_autocast
 from lerobot_near.core.processor import feature_normalizer
 from lerobot_near.core.rank_random import with_rank_draws
@@ -250,18 +251,17 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         action_loss = F.mse_loss(predicted, action, reduction="none").mean(dim=1)
 
         loss = near_loss + cfg.action_loss_weight * action_loss  # Eq. 8
-        # E at the first step's input minus E at the last step's input (> 0: refinement descends). One copy to
-        # the host for all of them: the step's only sync on a GPU.
-        names = ("near_loss", "action_loss", "energy_drop", "energy", "energy_grad_norm", "step_size")
-        values = (
-            near_loss.mean(),
-            action_loss.mean(),
-            (steps[0].energy - steps[-1].energy).mean(),
-            steps[0].energy.mean(),
-            steps[0].grad_norm.mean(),
-            self.step_size,
+        # energy_drop: E at the first step's input minus E at the last one's (> 0: refinement descends).
+        logs = host_logs(
+            {
+                "near_loss": near_loss.mean(),
+                "action_loss": action_loss.mean(),
+                "energy_drop": (steps[0].energy - steps[-1].energy).mean(),
+                "energy": steps[0].energy.mean(),
+                "energy_grad_norm": steps[0].grad_norm.mean(),
+                "step_size": self.step_size,
+            }
         )
-        logs = dict(zip(names, torch.stack([v.detach().float() for v in values]).tolist(), strict=True))
         logs["refine_steps"] = n_refine
         return (loss.mean() if reduction == "mean" else loss), logs
 

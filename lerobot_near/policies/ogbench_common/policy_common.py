@@ -13,6 +13,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_near.core.constants import OBS_GOAL
+from lerobot_near.core.host_logs import host_logs
 from lerobot_near.core.precision import bf16_if_autocast
 from lerobot_near.policies.ogbench_common.goal_relabeling import TrainingGoals
 
@@ -104,11 +105,3 @@ class GoalConditionedActorMixin:
     @staticmethod
     def _actor_logs(mean: Tensor, std: Tensor, action: Tensor, log_prob: Tensor) -> dict[str, Tensor]:
         return {"bc_log_prob": log_prob.mean(), "mse": (mean - action).pow(2).mean(), "std": std.mean()}
-
-
-def host_logs(logs: dict[str, Tensor]) -> dict[str, float]:
-    """The step's log scalars as floats (LeRobot's MetricsTracker keeps only int and float values), copied
-    to the host together: a training step's only sync on a GPU, where an ``.item()`` each would wait each
-    time."""
-    values = torch.stack([v.detach().float() for v in logs.values()]).tolist()
-    return dict(zip(logs, values, strict=True))
