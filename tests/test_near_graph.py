@@ -249,7 +249,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
     assert summary["nodes"] > 1 and summary["frames"] == ds.meta.total_frames
     config = json.loads((out / "config.json").read_text())
     assert config["type"] == "near_graph" and config["graph_reach_steps"] == 40.0
-    from safetensors.torch import load_file
+    from safetensors.torch import load_file, save_file
 
     near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
     assert set(graph) - set(near) == {
@@ -278,7 +278,20 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
                 policy_path=str(near_checkpoint), dataset_root=str(other.root), output_dir=str(tmp_path / "y")
             )
         )
-    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    # a NEaR checkpoint saved before the inverse model read the step (its weights ...net.*)
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    for f in near_checkpoint.iterdir():
+        (stale / f.name).write_bytes(f.read_bytes())
+    weights = load_file(stale / "model.safetensors")
+    old = {k.replace("inverse_dynamics.step_mlp.", "inverse_dynamics.net."): v for k, v in weights.items()}
+    save_file(old, stale / "model.safetensors")
+    with pytest.raises(CheckpointError, match=f"lerobot-near-upgrade --policy_path={stale} first"):
+        stale_cfg = BuildGraphConfig(
+            policy_path=str(stale), dataset_root=str(ds.root), output_dir=str(tmp_path / "z")
+        )
+        build_graph_checkpoint(stale_cfg)
+    assert not any((tmp_path / d).exists() for d in "xyz")
 
     # a config.json that promises a graph its weights do not hold
     broken = tmp_path / "broken"

@@ -16,6 +16,9 @@ from lerobot_near.core.errors import CheckpointError
 class StrictWeightsLoading:
     """Mixin for a ``PreTrainedPolicy``: overrides the hook ``from_pretrained`` loads weights through."""
 
+    # Parts of the weight names an earlier version saved that ``lerobot-near-upgrade`` converts.
+    upgradable_keys: tuple[str, ...] = ()
+
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         from lerobot.utils.device_utils import resolve_safetensors_device
@@ -33,6 +36,13 @@ class StrictWeightsLoading:
             raise CheckpointError(
                 f"{model_file} does not fit the {cls.name} policy its config.json describes: {e}"
             ) from e
+        if any(part in key for key in unexpected for part in cls.upgradable_keys):
+            folder = Path(model_file).parent
+            raise CheckpointError(
+                f"{model_file} was saved by an earlier version of the {cls.name} policy (weights "
+                f"{_some([k for k in unexpected if any(p in k for p in cls.upgradable_keys)], 2)}); convert "
+                f"it in place with: lerobot-near-upgrade --policy_path={folder}"
+            )
         if missing or unexpected:
             raise CheckpointError(
                 f"{model_file} does not hold the weights of the {cls.name} policy its config.json describes "

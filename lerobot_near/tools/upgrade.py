@@ -1,9 +1,13 @@
-"""``lerobot-near-upgrade``: make a NEaR checkpoint saved by an earlier version load in this one.
+"""``lerobot-near-upgrade``: make a NEaR checkpoint saved by an earlier version load in this one, in place,
+each file replaced in one rename, and rerunnable (a step already done is skipped).
 
-Checkpoints saved while NEaR still had its measured-worse variants list their fields (off) in ``config.json``
-and in ``train_config.json``'s policy; LeRobot refuses fields a config does not have ("The fields ... are not
-valid for NEaRConfig"). This drops them, in place, each file replaced in one rename; a checkpoint trained with
-one of those variants on is left as it is, and the error names the revision that runs it.
+- Checkpoints saved while NEaR still had its measured-worse variants list their fields (off) in
+  ``config.json`` and in ``train_config.json``'s policy; LeRobot refuses fields a config does not have ("The
+  fields ... are not valid for NEaRConfig"). This drops them; a checkpoint trained with one of those variants
+  on is left as it is, and the error names the revision that runs it.
+- Checkpoints saved while the inverse model read its target (``inverse_dynamics.net.*``) get the exactly
+  equivalent weights of the model that reads the step to it (``inverse_dynamics.step_mlp.*``): the same
+  actions, up to float rounding.
 
     lerobot-near-upgrade --policy_path=<run>/checkpoints/last/pretrained_model
 """
@@ -14,10 +18,16 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+from safetensors.torch import load_file, save_file
+
 from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
 from lerobot_near.policies.near.configuration_near import drop_retired_fields
+from lerobot_near.policies.near.inverse_dynamics import from_target_input_layer
+
+TARGET_INPUT_KEY, STEP_INPUT_KEY = "inverse_dynamics.net.", "inverse_dynamics.step_mlp."
 
 
 @dataclass
@@ -31,7 +41,8 @@ class UpgradeConfig:
 
 
 def upgrade_checkpoint(folder: str | Path) -> list[str]:
-    """Drop the retired fields from ``folder``'s config.json and train_config.json; the fields dropped."""
+    """Drop the retired fields from ``folder``'s config.json and train_config.json and convert a target-input
+    inverse model; what was changed (the fields dropped, then ``"inverse_dynamics"``)."""
     folder = Path(folder)
     config_path, train_path = folder / "config.json", folder / "train_config.json"
     if not config_path.is_file():
@@ -49,13 +60,41 @@ def upgrade_checkpoint(folder: str | Path) -> list[str]:
         write_text_atomic(config_path, json.dumps(new_config, indent=4))
         if train is not None:
             write_text_atomic(train_path, json.dumps(train, indent=4))
+    if _convert_inverse_dynamics(folder / "model.safetensors"):
+        dropped.append("inverse_dynamics")
     return dropped
+
+
+def _convert_inverse_dynamics(weights_path: Path) -> bool:
+    """Rewrite the live and EMA target-input inverse models as step-input ones; False if there are none."""
+    if not weights_path.is_file():
+        raise CheckpointError(
+            f"{weights_path.parent} has no model.safetensors: pass a whole checkpoint folder."
+        )
+    weights = load_file(weights_path)
+    if not any(TARGET_INPUT_KEY in k for k in weights):
+        return False
+    converted = {}
+    for key, value in weights.items():
+        if TARGET_INPUT_KEY in key:
+            key = key.replace(TARGET_INPUT_KEY, STEP_INPUT_KEY)
+            if key.endswith(f"{STEP_INPUT_KEY}0.weight"):  # the input layer
+                state_dim = (value.shape[1] - 1) // 2  # its input is (s, t, j / stride)
+                value = from_target_input_layer(value.to(torch.float64), state_dim).to(value.dtype)
+        converted[key] = value.contiguous()
+    tmp = weights_path.parent / f".{weights_path.name}.tmp"
+    try:
+        save_file(converted, tmp, metadata={"format": "pt"})
+        tmp.replace(weights_path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return True
 
 
 def _upgrade_cli(cfg: UpgradeConfig) -> None:
     dropped = upgrade_checkpoint(cfg.policy_path)
     print(
-        f"{cfg.policy_path}: dropped {', '.join(dropped)}"
+        f"{cfg.policy_path}: upgraded {', '.join(dropped)}"
         if dropped
         else f"{cfg.policy_path}: nothing to upgrade"
     )

@@ -38,6 +38,7 @@ logger = logging.getLogger(__name__)
 class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     config_class = NEaRConfig
     name = "near"
+    upgradable_keys = ("inverse_dynamics.net.",)  # the target-input inverse model (inverse_dynamics.py)
 
     def __init__(self, config: NEaRConfig, dataset_meta=None, dataset_stats=None, **kwargs):
         super().__init__(config)

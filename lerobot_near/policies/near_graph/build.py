@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 from lerobot.utils.constants import OBS_STATE
+from safetensors import safe_open
 
 from lerobot_near.core.atomic import atomic_outputs
 from lerobot_near.core.checkpoints import save_beside_processors
@@ -101,10 +102,15 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
             "…/checkpoints/last/pretrained_model folder (download a hub checkpoint first)."
         )
     from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
+    from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
+    with safe_open(src / "model.safetensors", "pt") as weights:
+        old_weights = [k for k in weights.keys() if any(p in k for p in NEaRPolicy.upgradable_keys)]
     if retired := sorted(set(json.loads((src / "config.json").read_text())) & set(RETIRED_FIELDS)):
+        old_weights = [f"its config lists {retired[:3]}..."]
+    if old_weights:
         raise CheckpointError(
-            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run "
+            f"{src} was saved by an earlier version ({old_weights[0]}): run "
             f"lerobot-near-upgrade --policy_path={src} first."
         )
     near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
