@@ -17,6 +17,7 @@ from benchmarks.tables import held_out_table, references_table, results_row, row
 from lerobot_near.core.atomic import write_text_atomic
 
 METHODS = ("near", "gcbc", "gciql")
+ROW_ORDER = ("near", "near_graph", "gcbc", "gciql")  # near_graph: a NEaR run's far-goal stage, its own row
 
 
 def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:
@@ -45,10 +46,16 @@ def _config_label(config: tuple | None) -> str:
     return "config not recorded" if config is None else ", ".join(f"{k}={v}" for k, v in config)
 
 
+def graph_result(result: dict) -> dict:
+    """A NEaR run's near_graph stage as a result of its own: the run, with the layer's final evaluation."""
+    return {**result, "method": "near_graph", "final": result["near_graph"]["final"], "curve": []}
+
+
 def group_results(results: list[dict]) -> dict[tuple, list[dict]]:
-    """The finished runs by row: (method and tag, dataset, goal dims, trained config) -> the row's seeds."""
+    """The finished runs by row: (method and tag, dataset, goal dims, trained config) -> the row's seeds. A
+    NEaR run with a near_graph stage gives a near_graph row too."""
     by = {}
-    for r in results:
+    for r in results + [graph_result(r) for r in results if r.get("near_graph")]:
         if r["final"]:
             dims = tuple(r["goal_dims"]) if r.get("goal_dims") else None
             by.setdefault((r["method"] + r.get("tag", ""), r["dataset"], dims, trained_config(r)), []).append(
@@ -74,7 +81,7 @@ def write_report(report_dir: Path, budget_name: str, budget: Budget) -> None:
         return (
             dataset_order(dataset),
             dataset,
-            METHODS.index(runs[0]["method"]),
+            ROW_ORDER.index(runs[0]["method"]),
             method,
             str(dims),
             str(config),

@@ -7,6 +7,7 @@ them all: a stage whose output file exists is done (``--rerun=<stage>`` deletes 
     evaluate    <run>/eval/step_<N>/eval_info.json per checkpoint (lerobot-eval on the five tasks)
     diagnose    <run>/diagnose/episodes.json  (NEaR: lerobot-near-diagnose rollouts for Figs. 3-5)
     held_out    <run>/held_out/held_out.json  (NEaR: planner / inverse-model R² on the val split)
+    near_graph  <run>/graph_eval/eval_info.json  (NEaR on suite datasets: the far-goal layer, graph_stage.py)
     result      <run>/result.json         everything above in one record, the file the report is built from
 
 The calibration and the step-rate watch are in ``benchmarks/calibration.py``, the train stage in
@@ -24,12 +25,13 @@ import numpy as np
 from benchmarks.budgets import Budget
 from benchmarks.common import BIN, checkpoints, evaluate, git_revision, run
 from benchmarks.datasets import env_id, split_dataset
+from benchmarks.graph_stage import GraphRun
 from benchmarks.options import RunOptions
 from benchmarks.training import TrainedRun
 from lerobot_near.core.atomic import write_text_atomic
 from lerobot_near.hardware import machine_info
 
-STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "result")
+STAGES = ("data", "calibrate", "train", "evaluate", "diagnose", "held_out", "near_graph", "result")
 # The policy-config fields that change what a run learns or how it plans (its size, its optimizer, NEaR's T in
 # training and planning, its replanning interval), recorded with each result so that the report keeps runs of
 # one name but different configs (say, before and after a config changed) in rows of their own. Scalars only.
@@ -88,7 +90,7 @@ def prepare_dataset(name: str, budget, data_dir: Path, env: dict) -> tuple[str, 
 
 
 @dataclass
-class Run(TrainedRun):
+class Run(GraphRun, TrainedRun):
     """One (method, dataset, seed) of a budget, and where its stages write."""
 
     method: str
@@ -113,6 +115,7 @@ class Run(TrainedRun):
             "evaluate": [d / "eval"],
             "diagnose": [d / "diagnose"],
             "held_out": [d / "held_out"],
+            "near_graph": self.graph_outputs(),
             "result": [],
         }[stage]
         return [*paths, d / "result.json"]
@@ -212,6 +215,7 @@ class Run(TrainedRun):
             "train_peak_rss_mb": train["peak_rss_mb"],
             "diagnose": self.diagnose(),
             "held_out": self.held_out(),
+            "near_graph": self.near_graph(),
             "calibration": calibration,
             "use_amp": opts.use_amp,
             "threads": opts.threads or None,

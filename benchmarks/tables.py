@@ -198,8 +198,10 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         for key, runs in sorted(recipes.items(), key=lambda kv: (kv[0][1] != (), kv[0][1], -(kv[0][2] or 0))):
             tags = {r.get("tag", "") for r in runs}
             best = f"{ref['best']} ({ref['best_method']})"
+            layer = cell([{**r, "final": r["near_graph"]["final"]} for r in runs if r.get("near_graph")])
             rows.append(
-                f"| {name} | {label(key, tags)} | {cell(runs)} | {gciql} | {ref['gciql_ogbench']} | {best} |"
+                f"| {name} | {label(key, tags)} | {cell(runs)} | {layer} | {gciql} | {ref['gciql_ogbench']} "
+                f"| {best} |"
             )
     if not rows:
         return []
@@ -210,8 +212,8 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         "machines (each seed's success and CPU in brackets: one hour holds as many steps as the machine "
         "fits, so read them beside the runs' step counts):",
         "",
-        "| dataset | NEaR recipe | NEaR (this repo) | GCIQL (this repo) | GCIQL (OGBench) "
-        "| strongest known |",
-        "|---|---|---|---|---|---|",
+        "| dataset | NEaR recipe | NEaR (this repo) | NEaR + far-goal graph (near_graph) | GCIQL (this repo) "
+        "| GCIQL (OGBench) | strongest known |",
+        "|---|---|---|---|---|---|---|",
         *rows,
     ]

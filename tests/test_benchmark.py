@@ -247,10 +247,26 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
         extra = {"train_wall_s": 3600.0, "machine": avx2, "calibration": hour, **extra}
         _fake_run(tmp_path, method, "cube-double-play", seed, per_task, **extra)
 
-    cube_double("near", 0, [70, 0, 0, 0, 0], machine=amx, episodes_per_task=50)
+    def layer(per_task: list[float]) -> dict:  # a near_graph stage's result
+        final = {
+            "per_task": dict(enumerate(per_task, 1)),
+            "overall": sum(per_task) / 5,
+            "episodes_per_task": 50,
+        }
+        return {"final": final, "graph": {"nodes": 9}, "settings": {"graph_reach_steps": 60}}
+
+    cube_double("near", 0, [70, 0, 0, 0, 0], machine=amx, episodes_per_task=50, near_graph=layer([80] * 5))
     # the same recipe on another machine, under its own tag, with a speed-only flag: the row's second seed
     speed_only = ["--policy.energy_grad=compiled"]
-    cube_double("near", 1, [60, 0, 0, 0, 0], tag="-epyc", train_args=speed_only, episodes_per_task=10)
+    cube_double(
+        "near",
+        1,
+        [60, 0, 0, 0, 0],
+        tag="-epyc",
+        train_args=speed_only,
+        episodes_per_task=10,
+        near_graph=layer([100, 100, 90, 80, 80]),
+    )
     wide = ["--policy.energy_grad=compiled", "--policy.future_offsets=[8,16]"]
     cube_double("near", 0, [90, 50, 40, 10, 10], tag="-wide", train_wall_s=3540.0, train_args=wide)
     cube_double("near", 1, [90, 30, 40, 10, 20], tag="-wide2", train_wall_s=3660.0, train_args=wide[1:])
@@ -277,6 +293,23 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
     assert cell.index("Xeon AMX") < cell.index("EPYC avx2")  # seed 0's, then seed 1's
     _close(wide["NEaR (this repo)"], 39, 1.41, 2, 40, 38, 60)
     _close(quarter["NEaR (this repo)"], 0, 1, 0, 15)
+    # the far-goal layer's stage on the same runs, beside NEaR alone; "–" for recipes without one
+    _close(shipped["NEaR + far-goal graph (near_graph)"], 85, 7.07, 2, 80, 90, 60, 50)
+    assert wide["NEaR + far-goal graph (near_graph)"] == quarter["NEaR + far-goal graph (near_graph)"] == "–"
+    # and in the results table, a near_graph row of its own under each NEaR row that has the stage
+    results = _table((tmp_path / "results.md").read_text(), "overall")
+    methods = [r["method"].split(" ")[0] for r in results]
+    assert methods == [
+        *sorted(m for m in methods if m.startswith("near") and "graph" not in m),
+        "near_graph",
+        "near_graph-epyc",
+        "gciql-epyc",
+        "gciql-ogbench-jax",
+    ]
+    graph_row = _row(results, "near_graph (")
+    _close(graph_row["overall"], 80)
+    _close(graph_row["task 1"], 80)
+    _close(_row(results, "near_graph-epyc")["overall"], 90)
     for row in rows:  # GCIQL's shipped config (not OGBench's JAX run) and the published numbers beside each
         _close(row["GCIQL (this repo)"], 12, 1, 12, 60)
         assert "EPYC avx2" in row["GCIQL (this repo)"]
