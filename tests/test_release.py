@@ -60,6 +60,7 @@ RESULT = {
     "use_amp": True,
     "train_wall_s": 3600.0,
     "revision": "0123abcd",
+    "policy_recipe": {"n_layers": 2, "optimizer_lr": 0.001},
 }
 
 
@@ -100,6 +101,14 @@ def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint
     card = (dest / "README.md").read_text()
     assert "| 96 | 90 | 88 | 70 | 62 | **81** |" in card and "0123abcd" in card and "avx512_bf16" in card
     assert "--budget=cpu-1h --datasets=play --methods=near --seeds=0" in card
+    assert "recipe: n_layers 2, optimizer_lr 0.001" in card
+    # the measured success is also the hub's model-index metadata, overall first, then each task
+    from huggingface_hub import ModelCard
+
+    evals = ModelCard(card).data.eval_results
+    assert [e.metric_value for e in evals] == [81.2, 96.0, 90.0, 88.0, 70.0, 62.0]
+    assert evals[0].dataset_name == "OGBench cube-single-play" and evals[0].metric_type == "success_rate"
+    assert ModelCard(card).data.model_name == "near-cube-single-play"
     # what the card says about the run comes from the run's files: its EMA setting and its dataset's size
     assert f"moving average of the weights (decay {policy_config(checkpoint)['ema_decay']})" in card
     assert f"`local/near_tiny`, {ds_info(checkpoint)['total_episodes']} train episodes" in card

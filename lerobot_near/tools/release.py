@@ -186,6 +186,46 @@ def training_facts(src: Path) -> dict:
     return facts
 
 
+def front_matter(name: str, result: dict | None, dataset_name: str, env_id: str, suite: str) -> str:
+    """The card's YAML metadata, with the measured success as a ``model-index`` block (the hub's convention:
+    the model page shows it): the overall rate, then each task's."""
+    from huggingface_hub import EvalResult, ModelCardData
+
+    results = []
+    if result:
+        final = result["final"]
+        n = final.get("episodes_per_task")
+        rates = [("overall", final["overall"])] + [
+            (f"task {t}", v) for t, v in sorted(final["per_task"].items())
+        ]
+        results = [
+            EvalResult(
+                task_type="robotics",
+                task_name="Goal-conditioned manipulation",
+                dataset_type="ogbench",
+                dataset_name=f"OGBench {dataset_name}",
+                dataset_config=env_id if which == "overall" else f"{env_id}, {which}",
+                metric_type="success_rate",
+                metric_name=f"Success rate (%), {which}" + (f", {n} episodes per task" if n else ""),
+                metric_value=round(float(value), 1),
+            )
+            for which, value in rates
+        ]
+    data = ModelCardData(
+        library_name="lerobot",
+        pipeline_tag="robotics",
+        license="apache-2.0",
+        tags=["lerobot", "robotics", "near", "energy-based-model", "ogbench", suite],
+        model_name=name,
+        eval_results=results or None,
+    )
+    return data.to_yaml()
+
+
+def _recipe(recipe: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in recipe.items())
+
+
 def model_card(
     config, result: dict | None, name: str, facts: dict | None = None, env_task: str = "cube-single-v0"
 ) -> str:
@@ -198,10 +238,7 @@ def model_card(
     dataset_name = dataset if dataset.startswith(task.suite) else f"{task.suite}-{dataset}"
     lines = [
         "---",
-        "library_name: lerobot",
-        "pipeline_tag: robotics",
-        "license: apache-2.0",
-        f"tags: [lerobot, robotics, near, energy-based-model, ogbench, {task.suite}]",
+        front_matter(name, result, dataset_name, task.env_id, task.suite).strip(),
         "---",
         "",
         f"# {name}: NEaR on OGBench {dataset_name}",
@@ -245,7 +282,8 @@ def model_card(
             + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
             f"{result.get('threads') or 'default'} torch thread(s), "
             f"bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
-            f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}.",
+            f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}"
+            + (f"; recipe: {_recipe(result['policy_recipe'])}." if result.get("policy_recipe") else "."),
             f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
             f"--datasets={dataset} --methods=near --seeds={result['seed']}`",
         ]
