@@ -48,7 +48,9 @@ def _config_label(config: tuple | None) -> str:
 
 def graph_result(result: dict) -> dict:
     """A NEaR run's near_graph stage as a result of its own: the run, with the layer's final evaluation."""
-    return {**result, "method": "near_graph", "final": result["near_graph"]["final"], "curve": []}
+    # its held-out errors are NEaR's own (the layer adds no model): they stay in NEaR's row only
+    layer = {"method": "near_graph", "final": result["near_graph"]["final"], "curve": [], "held_out": None}
+    return {**result, **layer}
 
 
 def group_results(results: list[dict]) -> dict[tuple, list[dict]]:

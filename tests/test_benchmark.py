@@ -255,7 +255,15 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
         }
         return {"final": final, "graph": {"nodes": 9}, "settings": {"graph_reach_steps": 60}}
 
-    cube_double("near", 0, [70, 0, 0, 0, 0], machine=amx, episodes_per_task=50, near_graph=layer([80] * 5))
+    cube_double(
+        "near",
+        0,
+        [70, 0, 0, 0, 0],
+        machine=amx,
+        episodes_per_task=50,
+        near_graph=layer([80] * 5),
+        held_out=_held_out(0.9, 0.8),
+    )
     # the same recipe on another machine, under its own tag, with a speed-only flag: the row's second seed
     speed_only = ["--policy.energy_grad=compiled"]
     cube_double(
@@ -310,6 +318,9 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
     _close(graph_row["overall"], 80)
     _close(graph_row["task 1"], 80)
     _close(_row(results, "near_graph-epyc")["overall"], 90)
+    # NEaR's held-out errors stay in NEaR's row: the layer adds no model
+    held = [r["method"] for r in _table((tmp_path / "results.md").read_text(), "inverse model j = 1")]
+    assert len(held) == 1 and held[0].startswith("near (")
     for row in rows:  # GCIQL's shipped config (not OGBench's JAX run) and the published numbers beside each
         _close(row["GCIQL (this repo)"], 12, 1, 12, 60)
         assert "EPYC avx2" in row["GCIQL (this repo)"]
