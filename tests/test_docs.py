@@ -4,6 +4,7 @@ links resolve, and it runs the test command CI runs."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import shlex
 from pathlib import Path
@@ -65,7 +66,11 @@ def test_the_readme_commands_name_only_flags_that_exist():
         program = next((w for w in words if w.startswith("lerobot-")), None)
         flags = [w.split("=")[0][2:] for w in words if w.startswith("--")]
         if program in PLUGIN_COMMANDS:
-            unknown = set(flags) - _names(PLUGIN_COMMANDS[program])
+            names = _names(PLUGIN_COMMANDS[program])
+            unknown = set(flags) - names - {"config_path"}  # config_path: LeRobot's parser reads a JSON file
+            for path in [w.split("=", 1)[1] for w in words if w.startswith("--config_path=")]:
+                assert (ROOT / path).is_file(), f"{' '.join(words)}: no file {path}"
+                unknown |= set(json.loads((ROOT / path).read_text())) - names
         elif program in ("lerobot-train", "lerobot-eval"):
             unknown = {
                 f
