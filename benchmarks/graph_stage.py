@@ -16,13 +16,15 @@ from pathlib import Path
 from benchmarks.common import BIN, ROOT, evaluate, run
 from benchmarks.datasets import config_name, env_id
 
+CONFIGS = ROOT / "configs"  # near_graph_<env>_<type>.json: lerobot-near-graph's settings for a dataset
+
 
 class GraphRun:
     """Mixin for ``stages.Run`` (method, dataset, budget, data, run_dir, options, env, last_checkpoint)."""
 
     @property
     def graph_config(self) -> Path | None:
-        path = ROOT / "configs" / f"{config_name('near_graph', self.dataset)}.json"
+        path = CONFIGS / f"{config_name('near_graph', self.dataset)}.json"
         return path if self.method == "near" and path.is_file() else None
 
     def graph_outputs(self) -> list[Path]:

@@ -305,6 +305,58 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
         get_policy_class("near_graph").from_pretrained(broken)
 
 
+def test_the_benchmark_builds_and_evaluates_the_layer_on_a_near_run(
+    near_checkpoint, tiny_dataset, tmp_path, monkeypatch
+):
+    """benchmarks/graph_stage.py: a NEaR run on a dataset with a near_graph config builds the layer on the
+    run's last checkpoint with that config's settings (lerobot-near-graph, for real) and evaluates it with the
+    budget's episodes (lerobot-eval itself is tested end to end elsewhere); no config or another method: no
+    stage."""
+    import shutil
+    from dataclasses import replace
+
+    from benchmarks import common, graph_stage, run_benchmark, stages
+    from benchmarks.options import RunOptions
+
+    ds, _ = tiny_dataset
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    settings = {"graph_reach_steps": 24, "graph_min_dwell": 0}
+    (configs / "near_graph_scene_play.json").write_text(json.dumps(settings))
+    monkeypatch.setattr(graph_stage, "CONFIGS", configs)
+    evaluated = []
+
+    def fake_evaluate(ckpt, out, episodes, device, env, task, batch_size):
+        evaluated.append((Path(ckpt), episodes, task, batch_size))
+        return {"per_task": {"1": 50.0}, "overall": 50.0, "eval_s": 1.0}
+
+    monkeypatch.setattr(graph_stage, "evaluate", fake_evaluate)
+    budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3)
+    options = RunOptions(budget_name="smoke", threads=1, eval_batch_size=2)
+    data = ("local/near_tiny", ds.root)
+    run = stages.Run(
+        "near", "scene-play", 0, budget, data, tmp_path / "run", options, common.subprocess_env(1)
+    )
+    shutil.copytree(near_checkpoint, run.last_checkpoint)
+    result = run.near_graph()
+    graph = json.loads((run.run_dir / "graph" / "config.json").read_text())
+    assert (
+        graph["type"] == "near_graph" and graph["graph_reach_steps"] == 24 and graph["graph_min_dwell"] == 0
+    )
+    assert evaluated == [(run.run_dir / "graph", 3, "scene-v0", 2)]
+    assert result["final"] == {
+        "episodes_per_task": 3,
+        "per_task": {"1": 50.0},
+        "overall": 50.0,
+        "eval_s": 1.0,
+    }
+    assert result["graph"]["nodes"] > 1 and result["settings"] == settings
+    assert {run.run_dir / n for n in ("graph.json", "graph", "graph_eval")} <= set(run.outputs("near_graph"))
+    assert replace(run, method="gciql").near_graph() is None
+    assert replace(run, dataset="puzzle-3x3-play").near_graph() is None
+    assert len(evaluated) == 1
+
+
 @pytest.mark.slow
 def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds_one(
     near_checkpoint, tiny_dataset, tmp_path
