@@ -64,7 +64,7 @@ def graph_spearman(
     }
 
 
-def graph_from_dataset(root: str):
+def graph_from_dataset(root: str, cell_radii: float = 1.0):
     """A near_graph policy (untrained NEaR) built on a training dataset, its stats and the build seconds."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.policies.factory import make_policy
@@ -73,7 +73,8 @@ def graph_from_dataset(root: str):
 
     meta = LeRobotDatasetMetadata(repo_id=f"local/{Path(root).name}", root=root)
     started = time.perf_counter()
-    policy = make_policy(NEaRGraphConfig(device="cpu", goal_groups=["objects"]), ds_meta=meta)
+    config = NEaRGraphConfig(device="cpu", goal_groups=["objects"], graph_cell_radii=cell_radii)
+    policy = make_policy(config, ds_meta=meta)
     return policy, meta.stats, time.perf_counter() - started
 
 
@@ -104,6 +105,9 @@ def main(argv: list[str] | None = None) -> dict:
     )
     p.add_argument("--task", required=True, help="OGBench env, e.g. puzzle-3x3-play-v0")
     p.add_argument(
+        "--graph_cell_radii", type=float, default=1.0, help="with --dataset_root: grid cell, in success radii"
+    )
+    p.add_argument(
         "--val_root", default=None, help="the held-out split (LeRobotDataset folder) for the distance check"
     )
     p.add_argument("--n_episodes", type=int, default=10, help="per task")
@@ -130,9 +134,10 @@ def main(argv: list[str] | None = None) -> dict:
     if (args.policy_path is None) == (args.dataset_root is None):
         p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")
     if args.dataset_root:
-        policy, stats, build_s = graph_from_dataset(args.dataset_root)
+        policy, stats, build_s = graph_from_dataset(args.dataset_root, args.graph_cell_radii)
         result = {
             "dataset_root": args.dataset_root,
+            "graph_cell_radii": args.graph_cell_radii,
             "task": args.task,
             "graph_build_s": build_s,
             "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges},
