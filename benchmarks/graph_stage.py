@@ -13,14 +13,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from benchmarks.common import BIN, ROOT, evaluate, run
-from benchmarks.datasets import config_name, env_id
+from benchmarks.common import BIN, ROOT, run
+from benchmarks.datasets import config_name
 
 CONFIGS = ROOT / "configs"  # near_graph_<env>_<type>.json: lerobot-near-graph's settings for a dataset
 
 
 class GraphRun:
-    """Mixin for ``stages.Run`` (method, dataset, budget, data, run_dir, options, env, last_checkpoint)."""
+    """Mixin for ``stages.Run`` (its method, dataset, budget, data, run_dir, env, last_checkpoint and
+    evaluate_checkpoint)."""
 
     @property
     def graph_config(self) -> Path | None:
@@ -52,15 +53,7 @@ class GraphRun:
             # the command's last line of output is its summary (JSON)
             summary = json.loads([line for line in log.read_text().splitlines() if line.startswith("{")][-1])
             summary_path.write_text(json.dumps(summary))
-        final = evaluate(
-            folder,
-            self.run_dir / "graph_eval",
-            self.budget.eval_episodes,
-            self.options.device,
-            self.env,
-            task=env_id(self.dataset),
-            batch_size=self.options.eval_batch_size,
-        )
+        final = self.evaluate_checkpoint(folder, self.run_dir / "graph_eval", self.budget.eval_episodes)
         return {
             "final": {"episodes_per_task": self.budget.eval_episodes, **final},
             "graph": json.loads(summary_path.read_text()),

@@ -17,7 +17,7 @@ from benchmarks.tables import held_out_table, references_table, results_row, row
 from lerobot_near.core.atomic import write_text_atomic
 
 METHODS = ("near", "gcbc", "gciql")
-ROW_ORDER = ("near", "near_graph", "gcbc", "gciql")  # near_graph: a NEaR run's far-goal stage, its own row
+ROW_ORDER = (METHODS[0], "near_graph", *METHODS[1:])  # near_graph: a NEaR run's far-goal stage, its own row
 
 
 def run_name(method: str, dataset: str, seed: int, tag: str = "") -> str:

@@ -127,17 +127,21 @@ class Run(GraphRun, TrainedRun):
             episodes = self.budget.eval_episodes if step == steps else self.budget.curve_episodes
             if not episodes:  # a budget without a curve evaluates its final checkpoint only
                 continue
-            res = evaluate(
-                ckpt,
-                self.run_dir / "eval" / f"step_{step}",
-                episodes,
-                self.options.device,
-                self.env,
-                task=env_id(self.dataset),
-                batch_size=self.options.eval_batch_size,
-            )
+            res = self.evaluate_checkpoint(ckpt, self.run_dir / "eval" / f"step_{step}", episodes)
             curve.append({"step": step, "episodes_per_task": episodes, **res})
         return curve
+
+    def evaluate_checkpoint(self, ckpt: Path, out: Path, episodes: int) -> dict:
+        """lerobot-eval on the dataset's env with the run's device, threads and env batch (cached in out)."""
+        return evaluate(
+            ckpt,
+            out,
+            episodes,
+            self.options.device,
+            self.env,
+            task=env_id(self.dataset),
+            batch_size=self.options.eval_batch_size,
+        )
 
     def diagnose(self) -> str | None:
         if self.method != "near" or not self.budget.diagnose_episodes:

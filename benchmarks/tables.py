@@ -194,11 +194,12 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         for r in found:
             if r["method"] == "near":
                 recipes.setdefault(recipe(r), []).append(r)
+        layers = [r for r in found if r["method"] == "near_graph"]  # the near_graph rows of the same runs
         ref = SUITE_REFERENCES[name]
         for key, runs in sorted(recipes.items(), key=lambda kv: (kv[0][1] != (), kv[0][1], -(kv[0][2] or 0))):
             tags = {r.get("tag", "") for r in runs}
             best = f"{ref['best']} ({ref['best_method']})"
-            layer = cell([{**r, "final": r["near_graph"]["final"]} for r in runs if r.get("near_graph")])
+            layer = cell([r for r in layers if recipe(r)[1:] == key[1:]])
             rows.append(
                 f"| {name} | {label(key, tags)} | {cell(runs)} | {layer} | {gciql} | {ref['gciql_ogbench']} "
                 f"| {best} |"

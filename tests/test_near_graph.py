@@ -330,7 +330,7 @@ def test_the_benchmark_builds_and_evaluates_the_layer_on_a_near_run(
         evaluated.append((Path(ckpt), episodes, task, batch_size))
         return {"per_task": {"1": 50.0}, "overall": 50.0, "eval_s": 1.0}
 
-    monkeypatch.setattr(graph_stage, "evaluate", fake_evaluate)
+    monkeypatch.setattr(stages, "evaluate", fake_evaluate)
     budget = replace(run_benchmark.BUDGETS["smoke"], eval_episodes=3)
     options = RunOptions(budget_name="smoke", threads=1, eval_batch_size=2)
     data = ("local/near_tiny", ds.root)

@@ -198,11 +198,16 @@ def atomic_outputs(
 
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Replace one small file (a JSON report) in a single rename, so readers never see half of it."""
+    write_bytes_atomic(path, text.encode())
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """``write_text_atomic`` for bytes (a checkpoint's weights rewritten in place)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     try:
-        tmp.write_text(text)
+        tmp.write_bytes(data)
         os.replace(tmp, path)
     finally:
         if tmp.exists():

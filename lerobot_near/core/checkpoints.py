@@ -36,13 +36,7 @@ class StrictWeightsLoading:
             raise CheckpointError(
                 f"{model_file} does not fit the {cls.name} policy its config.json describes: {e}"
             ) from e
-        if any(part in key for key in unexpected for part in cls.upgradable_keys):
-            folder = Path(model_file).parent
-            raise CheckpointError(
-                f"{model_file} was saved by an earlier version of the {cls.name} policy (weights "
-                f"{_some([k for k in unexpected if any(p in k for p in cls.upgradable_keys)], 2)}); convert "
-                f"it in place with: lerobot-near-upgrade --policy_path={folder}"
-            )
+        cls.raise_if_saved_by_earlier_version(model_file, unexpected)
         if missing or unexpected:
             raise CheckpointError(
                 f"{model_file} does not hold the weights of the {cls.name} policy its config.json describes "
@@ -51,6 +45,18 @@ class StrictWeightsLoading:
                 "whole."
             )
         return model
+
+    @classmethod
+    def raise_if_saved_by_earlier_version(cls, model_file: str | Path, keys) -> None:
+        """A CheckpointError naming ``lerobot-near-upgrade`` if ``keys`` (the file's weight names, or those a
+        load found unexpected) hold names an earlier version saved."""
+        old = [k for k in keys if any(part in k for part in cls.upgradable_keys)]
+        if old:
+            raise CheckpointError(
+                f"{model_file} was saved by an earlier version of the {cls.name} policy (weights "
+                f"{_some(old, 2)}); convert it in place with: lerobot-near-upgrade "
+                f"--policy_path={Path(model_file).parent} first"
+            )
 
 
 def _some(keys, n: int = 6) -> str:

@@ -19,15 +19,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
-from lerobot_near.core.atomic import write_text_atomic
+from lerobot_near.core.atomic import write_bytes_atomic, write_text_atomic
 from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
 from lerobot_near.policies.near.configuration_near import drop_retired_fields
 from lerobot_near.policies.near.inverse_dynamics import from_target_input_layer
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
-TARGET_INPUT_KEY, STEP_INPUT_KEY = "inverse_dynamics.net.", "inverse_dynamics.step_mlp."
+(TARGET_INPUT_KEY,) = NEaRPolicy.upgradable_keys  # what the loader refuses is what this converts
+STEP_INPUT_KEY = "inverse_dynamics.step_mlp."
 
 
 @dataclass
@@ -81,13 +83,8 @@ def _convert_inverse_dynamics(weights_path: Path) -> bool:
             if key.endswith(f"{STEP_INPUT_KEY}0.weight"):  # the input layer
                 state_dim = (value.shape[1] - 1) // 2  # its input is (s, t, j / stride)
                 value = from_target_input_layer(value.to(torch.float64), state_dim).to(value.dtype)
-        converted[key] = value.contiguous()
-    tmp = weights_path.parent / f".{weights_path.name}.tmp"
-    try:
-        save_file(converted, tmp, metadata={"format": "pt"})
-        tmp.replace(weights_path)
-    finally:
-        tmp.unlink(missing_ok=True)
+        converted[key] = value
+    write_bytes_atomic(weights_path, save(converted, metadata={"format": "pt"}))
     return True
 
 

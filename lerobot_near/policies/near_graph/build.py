@@ -104,15 +104,13 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
-    with safe_open(src / "model.safetensors", "pt") as weights:
-        old_weights = [k for k in weights.keys() if any(p in k for p in NEaRPolicy.upgradable_keys)]
     if retired := sorted(set(json.loads((src / "config.json").read_text())) & set(RETIRED_FIELDS)):
-        old_weights = [f"its config lists {retired[:3]}..."]
-    if old_weights:
         raise CheckpointError(
-            f"{src} was saved by an earlier version ({old_weights[0]}): run "
+            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run "
             f"lerobot-near-upgrade --policy_path={src} first."
         )
+    with safe_open(src / "model.safetensors", "pt") as weights:  # before the graph's build, not after it
+        NEaRPolicy.raise_if_saved_by_earlier_version(src / "model.safetensors", weights.keys())
     near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
     if type(near_cfg) is not NEaRConfig:
         raise CheckpointError(
