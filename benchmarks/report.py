@@ -15,6 +15,7 @@ from benchmarks.budgets import Budget
 from benchmarks.datasets import dataset_order
 from benchmarks.tables import held_out_table, references_table, results_row, row_label, suite_table
 from lerobot_near.core.atomic import write_text_atomic
+from lerobot_near.tools.release import layer_result
 
 METHODS = ("near", "gcbc", "gciql")
 ROW_ORDER = (METHODS[0], "near_graph", *METHODS[1:])  # near_graph: a NEaR run's far-goal stage, its own row
@@ -49,8 +50,7 @@ def _config_label(config: tuple | None) -> str:
 def graph_result(result: dict) -> dict:
     """A NEaR run's near_graph stage as a result of its own: the run, with the layer's final evaluation."""
     # its held-out errors are NEaR's own (the layer adds no model): they stay in NEaR's row only
-    layer = {"method": "near_graph", "final": result["near_graph"]["final"], "curve": [], "held_out": None}
-    return {**result, **layer}
+    return {**layer_result(result), "curve": [], "held_out": None}
 
 
 def group_results(results: list[dict]) -> dict[tuple, list[dict]]:

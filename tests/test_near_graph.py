@@ -80,7 +80,10 @@ def test_dijkstra_cost_to_go_and_subgoals_along_the_shortest_path(known_graph):
 
 
 def test_graph_survives_its_tensors(known_graph):
-    again = GoalGraph.from_tensors(known_graph.tensors())
+    kept = known_graph.tensors()
+    assert "cells" not in kept  # each node's cell is its frame's: derived again, not stored
+    again = GoalGraph.from_tensors(kept)
+    assert np.array_equal(again.cells, known_graph.cells)
     assert again.subgoal(0, 5, reach=25) == (2, 55)
     assert np.array_equal(again.edges, known_graph.edges)
 
@@ -121,7 +124,7 @@ def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
     assert cfg.type == "near_graph" and cfg.goal_dims == [19, 20, 21]  # cube-single's cube position
     assert cfg.graph_cell_sizes == [0.4, 0.4, 0.4]  # OGBench's success radius of a cube, in observation units
     assert (
-        cfg.graph_num_nodes == len(policy.graph_cells) > 1
+        cfg.graph_num_nodes == len(policy.graph_node_goals) > 1
         and cfg.graph_num_edges == len(policy.graph_edges) > 1
     )
     # every training frame snaps to its own cell's node
@@ -171,8 +174,9 @@ def test_save_load_plans_from_the_checkpoint_alone(graph_policy, tmp_path):
     post.save_pretrained(tmp_path)
     loaded = get_policy_class("near_graph").from_pretrained(tmp_path).eval()  # no dataset at hand
     assert loaded.memory is None
-    for key in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin"):
+    for key in ("node_goals", "dwell", "edges", "steps", "cell", "origin"):
         assert torch.equal(getattr(loaded, f"graph_{key}"), getattr(policy, f"graph_{key}"))
+    assert np.array_equal(loaded.graph.cells, policy.graph.cells)
     pre2, post2 = make_pre_post_processors(loaded.config, pretrained_path=str(tmp_path))
     state = policy.memory.states[:2].clone()
     raw = {"observation.state": torch.randn(2, 28), "observation.goal": torch.randn(2, 28)}
@@ -253,7 +257,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
 
     near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
     assert set(graph) - set(near) == {
-        f"graph_{k}" for k in ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")
+        f"graph_{k}" for k in ("node_goals", "dwell", "edges", "steps", "cell", "origin")
     }
     assert all(torch.equal(near[k], graph[k]) for k in near)  # NEaR's weights, unchanged
 
@@ -303,6 +307,41 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
 
     with pytest.raises(CheckpointError, match="graph_"):
         get_policy_class("near_graph").from_pretrained(broken)
+
+
+def test_a_graph_saved_with_its_cells_is_refused_then_upgraded_to_the_same_subgoals(
+    near_checkpoint, tiny_dataset, tmp_path
+):
+    from lerobot.policies.factory import get_policy_class
+    from safetensors.torch import load_file, save_file
+
+    from lerobot_near.tools.upgrade import upgrade_checkpoint
+
+    ds, _ = tiny_dataset
+    new, old = tmp_path / "new", tmp_path / "old"
+    build_graph_checkpoint(
+        BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(ds.root), output_dir=str(new))
+    )
+    policy_cls = get_policy_class("near_graph")
+    current = policy_cls.from_pretrained(new).eval()
+    # the same checkpoint as the earlier version wrote it: every node's cell stored beside its frame
+    old.mkdir()
+    for f in new.iterdir():
+        (old / f.name).write_bytes(f.read_bytes())
+    weights = load_file(old / "model.safetensors")
+    weights["graph_cells"] = torch.as_tensor(current.graph.cells)
+    save_file(weights, old / "model.safetensors")
+    with pytest.raises(CheckpointError, match=f"lerobot-near-upgrade --policy_path={old} first"):
+        policy_cls.from_pretrained(old)
+    assert upgrade_checkpoint(old) == ["graph_cells"]
+    assert upgrade_checkpoint(old) == []  # done: a rerun changes nothing
+    assert set(load_file(old / "model.safetensors")) == set(load_file(new / "model.safetensors"))
+    upgraded = policy_cls.from_pretrained(old).eval()
+    # from every node toward every other node's configuration: the same goal handed to NEaR
+    frames = torch.zeros(current.config.graph_num_nodes, current.config.state_dim)
+    frames[:, current.goal_dim_index] = torch.as_tensor(current.graph.node_goals)
+    goal = frames.flip(0)
+    assert torch.equal(upgraded.subgoals(frames, goal)[0], current.subgoals(frames, goal)[0])
 
 
 def test_the_benchmark_builds_and_evaluates_the_layer_on_a_near_run(

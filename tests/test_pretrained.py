@@ -17,7 +17,12 @@ import torch
 from lerobot_near.tools.release import actions_at
 
 ROOT = Path(__file__).parents[1]
-RELEASES = ["near-cube-single-play", "near-cube-single-noisy"]
+RELEASES = [
+    "near-cube-single-play",
+    "near-cube-single-noisy",
+    "near-graph-puzzle-3x3-play",
+    "near-graph-scene-play",
+]
 GOLDEN = Path(__file__).parent / "golden"
 
 

@@ -151,3 +151,63 @@ def test_push_uploads_the_release_folder_as_it_is(checkpoint, tmp_path, monkeypa
     with pytest.raises(ValueError, match="cannot be read"):
         release.push_release(dest, "org/near-cube-single-play")
     assert len(calls) == 1  # a broken folder never goes up
+
+
+@pytest.fixture(scope="module")
+def graph_checkpoint(tiny_dataset, tmp_path_factory):
+    """A tiny NEaR trained on the cube's dims, with the far-goal graph lerobot-near-graph puts above it."""
+    from lerobot_near.policies.near_graph.build import BuildGraphConfig, build_graph_checkpoint
+
+    ds, _ = tiny_dataset
+    policy, pre, post = make_tiny_policy(ds, goal_groups=["objects"])
+    train(policy, pre, ds, steps=5)
+    near = tmp_path_factory.mktemp("near") / "pretrained_model"
+    for part in (policy, pre, post):
+        part.save_pretrained(near)
+    (near / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": "local/near_tiny"}}))
+    graph = near.parent / "graph"
+    build_graph_checkpoint(
+        BuildGraphConfig(policy_path=str(near), dataset_root=str(ds.root), output_dir=str(graph))
+    )
+    return graph
+
+
+def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(graph_checkpoint, tmp_path):
+    from lerobot_near.core.errors import ConfigError
+
+    result = dict(RESULT)
+    result_path = tmp_path / "result.json"
+    result_path.write_text(json.dumps(result))
+    dest = tmp_path / "near-graph-play"
+    cfg = release.ReleaseConfig(
+        policy_path=str(graph_checkpoint), result_path=str(result_path), output_dir=str(dest)
+    )
+    # NEaR's own result is not the layer's: refused before anything is written
+    with pytest.raises(ConfigError, match="holds no near_graph evaluation"):
+        release.build_release(cfg)
+    assert not dest.exists()
+    layer = {
+        "final": {"episodes_per_task": 50, "per_task": {str(t): 100.0 for t in range(1, 6)}, "overall": 99.6}
+    }
+    result_path.write_text(json.dumps({**result, "near_graph": layer}))
+    release.build_release(cfg)
+    config = json.loads((dest / "config.json").read_text())
+    assert config["type"] == "near_graph" and config["use_ema"] is False
+    from lerobot.policies.factory import get_policy_class
+
+    loaded = get_policy_class("near_graph").from_pretrained(dest)
+    source = get_policy_class("near_graph").from_pretrained(graph_checkpoint)
+    assert torch.equal(loaded.graph_node_goals, source.graph_node_goals) and loaded.config.graph_num_nodes > 1
+    assert not any(k.startswith("ema") for k in loaded.state_dict())
+    observations = release.golden_observations()
+    assert torch.allclose(
+        torch.tensor(release.actions_at(dest, observations)),
+        torch.tensor(release.actions_at(graph_checkpoint, observations)),
+        atol=1e-6,
+    )
+    card = (dest / "README.md").read_text()
+    assert "with its far-goal graph" in card and f"({config['graph_num_nodes']} nodes" in card
+    assert "| 100 | 100 | 100 | 100 | 100 | **100** |" in card  # the layer's evaluation, not NEaR's
+    from huggingface_hub import ModelCard
+
+    assert ModelCard(card).data.eval_results[0].metric_value == 99.6

@@ -67,12 +67,18 @@ def _some(keys, n: int = 6) -> str:
 
 
 def load_policy(policy_cls, path_or_repo_id: str, **kwargs):
-    """``policy_cls.from_pretrained`` for the plugin's own commands: a folder or hub repo id that cannot be
-    found is one CheckpointError that says which and what to pass (not huggingface_hub's traceback)."""
+    """``policy_cls.from_pretrained`` for the plugin's own commands (``None``: the class the checkpoint's
+    config.json names): a folder or hub repo id that cannot be found is one CheckpointError that says which
+    and what to pass (not huggingface_hub's traceback)."""
     from huggingface_hub.errors import HFValidationError, LocalEntryNotFoundError, OfflineModeIsEnabled
     from huggingface_hub.utils import HfHubHTTPError
 
     try:
+        if policy_cls is None:
+            from lerobot.configs.policies import PreTrainedConfig
+            from lerobot.policies.factory import get_policy_class
+
+            policy_cls = get_policy_class(PreTrainedConfig.from_pretrained(path_or_repo_id).type)
         return policy_cls.from_pretrained(path_or_repo_id, **kwargs)
     except (
         HFValidationError,
@@ -88,9 +94,10 @@ def load_policy(policy_cls, path_or_repo_id: str, **kwargs):
                 "it is no local folder, and no hub repo id that can be resolved "
                 f"({type(e).__name__}; offline, a repo id loads only from the local hub cache)"
             )
+        name = getattr(policy_cls, "name", "policy")
         raise CheckpointError(
-            f"cannot load a {policy_cls.name} checkpoint from {path_or_repo_id!r}: {hint}. Pass the "
-            "checkpoint's pretrained_model folder (…/checkpoints/last/pretrained_model) or a hub repo id."
+            f"cannot load a {name} checkpoint from {path_or_repo_id!r}: {hint}. Pass the checkpoint's "
+            "pretrained_model folder (…/checkpoints/last/pretrained_model) or a hub repo id."
         ) from e
 
 

@@ -1,4 +1,5 @@
-"""``lerobot-near-release``: turn a trained NEaR checkpoint into a small release folder, and upload one.
+"""``lerobot-near-release``: turn a trained NEaR checkpoint (or a near_graph one, NEaR with its far-goal
+graph) into a small release folder, and upload one.
 
 A release folder has exactly the files LeRobot's ``push_to_hub`` uploads (``config.json``,
 ``model.safetensors``, the processor files, ``train_config.json`` and a model card ``README.md``), so it
@@ -25,14 +26,16 @@ import torch
 from lerobot_near.core.atomic import atomic_outputs, check_free, write_text_atomic
 from lerobot_near.core.checkpoints import TRAIN_CONFIG, load_policy, save_beside_processors
 from lerobot_near.core.cli import run_cli
-from lerobot_near.core.errors import ConfigError
+from lerobot_near.core.errors import CheckpointError, ConfigError
 
 MODEL_CARD = "README.md"
+RELEASED_TYPES = ("near", "near_graph")
 
 
 @dataclass
 class ReleaseConfig:
-    # The trained checkpoint (…/checkpoints/last/pretrained_model) to turn into a release folder.
+    # The trained checkpoint (…/checkpoints/last/pretrained_model), or the near_graph folder that
+    # lerobot-near-graph wrote over one, to turn into a release folder.
     policy_path: str | None = None
     # The benchmark's result file for that run (benchmarks/reports/<budget>/runs/<run>.json), for the card.
     result_path: str | None = None
@@ -61,29 +64,50 @@ def is_release_folder(path: Path) -> bool:
     return (path / "config.json").is_file() and (path / MODEL_CARD).is_file()
 
 
+def load_released(path_or_repo_id: str):
+    """The NEaR or near_graph policy saved at a folder or hub repo id (the class its config.json names)."""
+    policy = load_policy(None, path_or_repo_id)
+    if policy.name not in RELEASED_TYPES:
+        raise CheckpointError(
+            f"{path_or_repo_id} holds a {policy.name!r} policy; lerobot-near-release releases "
+            f"{' and '.join(RELEASED_TYPES)} checkpoints."
+        )
+    return policy
+
+
+def layer_result(result: dict) -> dict:
+    """A NEaR run's result as its far-goal layer's: the run, with the near_graph stage's final evaluation."""
+    return {**result, "method": "near_graph", "final": result["near_graph"]["final"]}
+
+
 def inference_only(policy):
     """The same policy acting with the same weights (the EMA ones when EMA is on), without the EMA copy."""
-    from lerobot_near.policies.near.modeling_near import NEaRPolicy
-
     if not policy.config.use_ema:
         return policy
     energy, inverse_dynamics = policy._acting_modules()
     policy.energy.load_state_dict(energy.state_dict())
     policy.inverse_dynamics.load_state_dict(inverse_dynamics.state_dict())
     policy.config.use_ema = False
-    slim = NEaRPolicy(policy.config)
+    slim = type(policy)(policy.config)
     state = {k: v for k, v in policy.state_dict().items() if not k.startswith("ema")}
     slim.load_state_dict(state, strict=True)
     return slim.eval()
 
 
 def build_release(cfg: ReleaseConfig) -> Path:
-    from lerobot_near.policies.near.modeling_near import NEaRPolicy
-
     src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
     check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
     result = json.loads(Path(cfg.result_path).read_text()) if cfg.result_path else None
-    policy = inference_only(load_policy(NEaRPolicy, str(src)))
+    policy = load_released(str(src))
+    if result and policy.name == "near_graph":
+        if not result.get("near_graph"):
+            raise ConfigError(
+                f"{cfg.result_path} holds no near_graph evaluation, and the card of a near_graph release "
+                "states the layer's success: give the result file of the NEaR run whose near_graph stage "
+                "built this folder (benchmarks/reports/<budget>/runs/<run>.json)."
+            )
+        result = layer_result(result)
+    policy = inference_only(policy)
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
@@ -132,9 +156,7 @@ def actions_at(
     """The first ``steps`` actions from each observation (held fixed), planning with a seeded RNG."""
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_near.policies.near.modeling_near import NEaRPolicy
-
-    policy = load_policy(NEaRPolicy, str(folder))
+    policy = load_released(str(folder))
     pre, post = make_pre_post_processors(policy.config, pretrained_path=str(folder))
     out = []
     for ob in observations:
@@ -236,12 +258,13 @@ def model_card(
     dataset = (result or {}).get("dataset", "play" if "play" in name else "noisy")
     # cube-single's benchmark datasets are named by type alone (play, noisy); the suite's by OGBench's name
     dataset_name = dataset if dataset.startswith(task.suite) else f"{task.suite}-{dataset}"
+    layer = config.type == "near_graph"
     lines = [
         "---",
         front_matter(name, result, dataset_name, task.env_id, task.suite).strip(),
         "---",
         "",
-        f"# {name}: NEaR on OGBench {dataset_name}",
+        f"# {name}: NEaR{' with its far-goal graph' if layer else ''} on OGBench {dataset_name}",
         "",
         "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal "
         "transformer energy over strided state windows, planning by gradient refinement from noise toward "
@@ -259,6 +282,16 @@ def model_card(
         f"weights: {facts.get('weights', 'as saved by the training run')}. It plans in fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
+    if layer:
+        lines += [
+            "",
+            f"Far-goal layer (`near_graph`): a graph over the training data's goal-space configurations "
+            f"({config.graph_num_nodes} nodes, {config.graph_num_edges} edges, cells of "
+            f"{config.graph_cell_radii:g} success radii), kept in model.safetensors, so no dataset is "
+            "needed. Before each replanning call NEaR is handed the last configuration on the data's"
+            f" shortest path to the goal within {config.graph_reach_steps:g} env steps that the data"
+            f" rests in ({config.graph_min_dwell:g}+ frames a visit); NEaR itself plans unchanged.",
+        ]
     if result:
         final = result["final"]
         machine = result.get("machine", {})
@@ -285,7 +318,8 @@ def model_card(
             f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}"
             + (f"; recipe: {_recipe(result['policy_recipe'])}." if result.get("policy_recipe") else "."),
             f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
-            f"--datasets={dataset} --methods=near --seeds={result['seed']}`",
+            f"--datasets={dataset} --methods=near --seeds={result['seed']}`"
+            + (" (its near_graph stage builds the layer over the run's last checkpoint)." if layer else ""),
         ]
     return "\n".join(lines) + "\n"
 
@@ -295,13 +329,11 @@ def push_release(folder: Path, repo_id: str, private: bool = False) -> str:
     (create_repo, then upload_folder); the folder is loaded strictly first, so a broken one never goes up."""
     from huggingface_hub import HfApi
 
-    from lerobot_near.policies.near.modeling_near import NEaRPolicy
-
     if not is_release_folder(folder):
         raise FileNotFoundError(
             f"{folder} is not a release folder (config.json and README.md): build it first."
         )
-    load_policy(NEaRPolicy, str(folder))
+    load_released(str(folder))
     api = HfApi()
     repo_id = api.create_repo(repo_id=repo_id, private=private, exist_ok=True).repo_id
     api.upload_folder(

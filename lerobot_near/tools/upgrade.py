@@ -8,6 +8,8 @@ each file replaced in one rename, and rerunnable (a step already done is skipped
 - Checkpoints saved while the inverse model read its target (``inverse_dynamics.net.*``) get the exactly
   equivalent weights of the model that reads the step to it (``inverse_dynamics.step_mlp.*``): the same
   actions, up to float rounding.
+- near_graph checkpoints saved while the graph kept each node's grid cell (``graph_cells``) lose it: it is the
+  cell of the node's own frame, which the loader derives (``GoalGraph.from_tensors``).
 
     lerobot-near-upgrade --policy_path=<run>/checkpoints/last/pretrained_model
 """
@@ -26,9 +28,10 @@ from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
 from lerobot_near.policies.near.configuration_near import drop_retired_fields
 from lerobot_near.policies.near.inverse_dynamics import from_target_input_layer
-from lerobot_near.policies.near.modeling_near import NEaRPolicy
+from lerobot_near.policies.near_graph.modeling_near_graph import NEaRGraphPolicy
 
-(TARGET_INPUT_KEY,) = NEaRPolicy.upgradable_keys  # what the loader refuses is what this converts
+# what the loaders refuse is what this converts
+TARGET_INPUT_KEY, GRAPH_CELLS_KEY = NEaRGraphPolicy.upgradable_keys
 STEP_INPUT_KEY = "inverse_dynamics.step_mlp."
 
 
@@ -43,8 +46,9 @@ class UpgradeConfig:
 
 
 def upgrade_checkpoint(folder: str | Path) -> list[str]:
-    """Drop the retired fields from ``folder``'s config.json and train_config.json and convert a target-input
-    inverse model; what was changed (the fields dropped, then ``"inverse_dynamics"``)."""
+    """Drop the retired fields from ``folder``'s config.json and train_config.json, convert a target-input
+    inverse model and drop a graph's stored cells; what was changed (the fields dropped, then
+    ``"inverse_dynamics"`` and ``"graph_cells"``)."""
     folder = Path(folder)
     config_path, train_path = folder / "config.json", folder / "train_config.json"
     if not config_path.is_file():
@@ -62,22 +66,28 @@ def upgrade_checkpoint(folder: str | Path) -> list[str]:
         write_text_atomic(config_path, json.dumps(new_config, indent=4))
         if train is not None:
             write_text_atomic(train_path, json.dumps(train, indent=4))
-    if _convert_inverse_dynamics(folder / "model.safetensors"):
-        dropped.append("inverse_dynamics")
-    return dropped
+    return dropped + _upgrade_weights(folder / "model.safetensors")
 
 
-def _convert_inverse_dynamics(weights_path: Path) -> bool:
-    """Rewrite the live and EMA target-input inverse models as step-input ones; False if there are none."""
+def _upgrade_weights(weights_path: Path) -> list[str]:
+    """Rewrite the live and EMA target-input inverse models as step-input ones and drop a graph's stored
+    cells, in one replacement of the file; what was changed."""
     if not weights_path.is_file():
         raise CheckpointError(
             f"{weights_path.parent} has no model.safetensors: pass a whole checkpoint folder."
         )
     weights = load_file(weights_path)
-    if not any(TARGET_INPUT_KEY in k for k in weights):
-        return False
+    changed = [
+        name
+        for name, key in (("inverse_dynamics", TARGET_INPUT_KEY), ("graph_cells", GRAPH_CELLS_KEY))
+        if any(key in k for k in weights)
+    ]
+    if not changed:
+        return []
     converted = {}
     for key, value in weights.items():
+        if GRAPH_CELLS_KEY in key:
+            continue
         if TARGET_INPUT_KEY in key:
             key = key.replace(TARGET_INPUT_KEY, STEP_INPUT_KEY)
             if key.endswith(f"{STEP_INPUT_KEY}0.weight"):  # the input layer
@@ -85,7 +95,7 @@ def _convert_inverse_dynamics(weights_path: Path) -> bool:
                 value = from_target_input_layer(value.to(torch.float64), state_dim).to(value.dtype)
         converted[key] = value
     write_bytes_atomic(weights_path, save(converted, metadata={"format": "pt"}))
-    return True
+    return changed
 
 
 def _upgrade_cli(cfg: UpgradeConfig) -> None:

@@ -6,8 +6,9 @@ radius (``round(x / cell)`` in the observation's own units, so a one-hot button 
 the configurations the data visits one after another within an episode, weighted by the env steps between
 their arrivals (the mean over every time the data made that move). Dijkstra from the episode's goal gives
 every node's cost-to-go and its next hop; the subgoal is the last node on that path within ``reach`` steps of
-the current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is five
-arrays (``GoalGraph.tensors``), kept in the checkpoint next to NEaR's weights.
+the current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is six
+arrays (``GoalGraph.tensors``), kept in the checkpoint next to NEaR's weights; each node's cell is not among
+them, since it is its own frame's cell.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-TENSORS = ("cells", "node_goals", "dwell", "edges", "steps", "cell", "origin")
+TENSORS = ("node_goals", "dwell", "edges", "steps", "cell", "origin")
 GOAL = -1  # subgoal() result: the episode's goal itself is within reach (or nothing better is known)
 
 
@@ -111,7 +112,10 @@ class GoalGraph:
 
     @classmethod
     def from_tensors(cls, arrays: dict) -> GoalGraph:
-        return cls(**{k: np.asarray(arrays[k]) for k in TENSORS})
+        """The graph again; each node's cell is that of its frame (``node_goals``), exactly as built."""
+        arrays = {k: np.asarray(arrays[k]) for k in TENSORS}
+        cells = quantise(arrays["node_goals"], arrays["cell"], arrays["origin"]).astype(np.int32)
+        return cls(cells, **arrays)
 
     def node_of(self, goal_values: np.ndarray) -> np.ndarray:
         """(B, G) goal-dim values -> (B,) their node: their cell's node, else the nearest node (in cells)."""

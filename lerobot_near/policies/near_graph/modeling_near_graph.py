@@ -29,6 +29,8 @@ from lerobot_near.policies.near_graph.graph import TENSORS as GRAPH_BUFFERS
 class NEaRGraphPolicy(NEaRPolicy):
     config_class = NEaRGraphConfig
     name = "near_graph"
+    # NEaR's, and the nodes' cells an earlier version kept (each is its own frame's: from_tensors derives it)
+    upgradable_keys = NEaRPolicy.upgradable_keys + ("graph_cells",)
 
     def __init__(self, config: NEaRGraphConfig, dataset_meta=None, dataset_stats=None, **kwargs):
         super().__init__(config, dataset_meta=dataset_meta, dataset_stats=dataset_stats, **kwargs)
@@ -46,7 +48,6 @@ class NEaRGraphPolicy(NEaRPolicy):
             config.graph_num_nodes, config.graph_num_edges = built.num_nodes, len(built.edges)
         n, e, g = config.graph_num_nodes, config.graph_num_edges, len(config.goal_dims)
         shapes = {
-            "cells": ((n, g), torch.int32),
             "node_goals": ((n, g), torch.float32),
             "dwell": ((n,), torch.float32),
             "edges": ((e, 2), torch.int32),
