@@ -38,10 +38,10 @@ def test_shipped_checkpoint_gives_the_stored_actions(name):
 
 
 @pytest.mark.slow
-def test_shipped_checkpoint_loads_by_hub_id_offline(tmp_path):
-    """What `--policy.path=<org>/near-cube-single-play` resolves to once uploaded: huggingface_hub's cache
-    layout (snapshots/<commit>/ and refs/main), read with no network."""
-    name = RELEASES[0]
+@pytest.mark.parametrize("name", [RELEASES[0], "near-graph-puzzle-3x3-play"])  # NEaR, and with its graph
+def test_shipped_checkpoint_loads_by_hub_id_offline(name, tmp_path):
+    """What `--policy.path=<org>/<name>` resolves to once uploaded: huggingface_hub's cache layout
+    (snapshots/<commit>/ and refs/main), read with no network."""
     repo = tmp_path / "hf_cache" / f"models--lerobot-near--{name}"
     commit = "0123456789abcdef0123456789abcdef01234567"
     shutil.copytree(ROOT / "pretrained" / name, repo / "snapshots" / commit)
