@@ -160,10 +160,19 @@ def machine_label(result: dict) -> str:
     return f"{family} {best}".strip()
 
 
+def architecture(result: dict) -> tuple | None:
+    """The model size and learning rate a run's config gave (None where the run did not record them): the
+    dataset configs changed them over time, so runs of the same flags are seeds of one recipe only if these
+    agree."""
+    recorded = result.get("policy_recipe")
+    return None if recorded is None else (recorded.get("n_layers"), recorded.get("optimizer_lr"))
+
+
 def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
-    """NEaR (one row per recipe: the shipped config and each variant, its seeds pooled across tags and
-    machines) and GCIQL (the shipped config) on the suite datasets, beside OGBench's GCIQL and the strongest
-    published number. Each cell names its seeds' machines and the episodes per task each was evaluated on."""
+    """NEaR (one row per recipe: the shipped config and each variant, at each model size and learning rate
+    its runs recorded, its seeds pooled across tags and machines) and GCIQL (the shipped config) on the suite
+    datasets, beside OGBench's GCIQL and the strongest published number. Each cell names its seeds' machines
+    and the episodes per task each was evaluated on."""
 
     def cell(runs: list[dict]) -> str:
         if not runs:
@@ -178,11 +187,16 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         return f"**{mean_std([r['final']['overall'] for r in runs])}** ({'; '.join(about)})"
 
     def label(key: tuple, tags: set[str]) -> str:
-        _, flags, seconds = key
+        _, flags, seconds, arch = key
         text = ", ".join(f"`{f}`" for f in flags) if flags else "shipped config"
         if seconds and seconds != train_seconds:
             text += f", {seconds / 60:.0f} min"
+        text += ", size and lr not recorded" if arch is None else f", {arch[0]} layers, lr {arch[1]:g}"
         return text + f" (tags: {', '.join(repr(t) if t else 'none' for t in sorted(tags))})"
+
+    def order(key: tuple) -> tuple:  # the shipped config first, the longer wall-clock, then the smaller model
+        _, flags, seconds, arch = key
+        return flags != (), flags, -(seconds or 0), arch is None, arch or ()
 
     rows = []
     for name in SUITE:
@@ -193,13 +207,13 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         recipes: dict[tuple, list[dict]] = {}
         for r in found:
             if r["method"] == "near":
-                recipes.setdefault(recipe(r), []).append(r)
+                recipes.setdefault((*recipe(r), architecture(r)), []).append(r)
         layers = [r for r in found if r["method"] == "near_graph"]  # the near_graph rows of the same runs
         ref = SUITE_REFERENCES[name]
-        for key, runs in sorted(recipes.items(), key=lambda kv: (kv[0][1] != (), kv[0][1], -(kv[0][2] or 0))):
+        for key, runs in sorted(recipes.items(), key=lambda kv: order(kv[0])):
             tags = {r.get("tag", "") for r in runs}
             best = f"{ref['best']} ({ref['best_method']})"
-            layer = cell([r for r in layers if recipe(r)[1:] == key[1:]])
+            layer = cell([r for r in layers if (*recipe(r)[1:], architecture(r)) == key[1:]])
             rows.append(
                 f"| {name} | {label(key, tags)} | {cell(runs)} | {layer} | {gciql} | {ref['gciql_ogbench']} "
                 f"| {best} |"

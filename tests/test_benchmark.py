@@ -280,13 +280,23 @@ def test_suite_table_has_a_row_per_near_recipe_beside_gciql_and_the_references(t
     cube_double("near", 1, [90, 30, 40, 10, 20], tag="-wide2", train_wall_s=3660.0, train_args=wide[1:])
     # the same flags for another wall-clock: a recipe of its own
     cube_double("near", 0, [0] * 5, tag="-wide-15m", train_wall_s=900.0, train_args=wide, calibration=quarter)
+    # the dataset config of another revision (its model size, lr): not a seed of the same recipe
+    small = {"n_layers": 2, "optimizer_lr": 0.001}
+    cube_double("near", 0, [100, 90, 80, 70, 60], tag="-small", policy_recipe=small)
+    cube_double("near", 1, [100, 70, 80, 70, 60], tag="-small2", policy_recipe=small)
     cube_double("gciql", 0, [50, 10, 0, 0, 0], tag="-epyc")
     jax = {"tag": "-ogbench-jax", "implementation": "OGBench JAX"}  # no machine, no calibration
     _fake_run(tmp_path, "gciql", "cube-double-play", 0, [0] * 5, **jax)
     report.write_report(tmp_path, "cpu-1h", run_benchmark.BUDGETS["cpu-1h"])
     rows = _table((tmp_path / "results.md").read_text(), "NEaR recipe")
-    assert [r["dataset"] for r in rows] == ["cube-double-play"] * 3
-    shipped, wide, quarter = rows  # the shipped config first, then the flags, the longer wall-clock first
+    assert [r["dataset"] for r in rows] == ["cube-double-play"] * 4
+    # the shipped config first (the recorded model size before the unrecorded), then the flags, the longer
+    # wall-clock first
+    small, shipped, wide, quarter = rows
+    assert "2 layers, lr 0.001" in small["NEaR recipe"] and "-small2" in small["NEaR recipe"]
+    assert "size and lr not recorded" in shipped["NEaR recipe"]
+    _close(small["NEaR (this repo)"], 78, 2.83, 2, 80, 76, 60)
+    assert small["NEaR + far-goal graph (near_graph)"] == "–"  # the near_graph stages are the other runs'
     # each recipe: its flags (not the speed-only one), its wall-clock where not the budget's, its tags
     assert "shipped config" in shipped["NEaR recipe"]
     assert all(t in shipped["NEaR recipe"] for t in ("none", "-epyc"))
