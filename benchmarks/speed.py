@@ -3,9 +3,14 @@
     python -m benchmarks.speed                       # default config, batch 256
     python -m benchmarks.speed --batch_size=64 --policy.horizon=12 ...
     python -m benchmarks.speed --threads=1 --batch_size=64 --steps=30 --interleave=autograd,analytic,compiled
+    python -m benchmarks.speed --threads=1 --planning_only --policy_path=pretrained/near-cube-single-play \
+        --policy.candidate_goal_indices=[3,5,7,9,11,13,15]      # a checkpoint's planning, at its env's states
 
 Synthetic states stand in for the dataset (speed does not depend on their values); the data-loading share of
-a real run is measured from lerobot-train's own `data_s` / `updt_s` log (see benchmarks/README.md).
+a real run is measured from lerobot-train's own `data_s` / `updt_s` log (see benchmarks/README.md). With
+``--policy_path`` the planning of a trained checkpoint (``near`` or ``near_graph``, with any ``--policy.*``
+inference override) is timed from its env's five task starts instead; ``lerobot-near-release
+--planning_path=<that output>`` puts the numbers on the model card.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import argparse
 import json
 import resource
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -162,31 +168,45 @@ def profile_training(
 
 
 def time_planning(
-    policy: NEaRPolicy, env_steps: int, n_envs: int, device: str, use_amp: bool = False
+    policy: NEaRPolicy,
+    env_steps: int,
+    n_envs: int,
+    device: str,
+    use_amp: bool = False,
+    observations: list[dict] | None = None,
 ) -> dict:
+    """Median ms per replanning call and per env step, the observation held fixed; ``observations`` (already
+    normalized) are taken in turn, ``env_steps`` each, the policy reset between them."""
     policy.eval()
-    policy.reset()
-    obs = {
-        OBS_STATE: torch.randn(n_envs, 28, device=device),
-        OBS_GOAL: torch.randn(n_envs, 28, device=device),
-    }
+    dims = policy.config.state_dim
+    observations = observations or [
+        {
+            OBS_STATE: torch.randn(n_envs, dims, device=device),
+            OBS_GOAL: torch.randn(n_envs, dims, device=device),
+        }
+    ]
     plan_times, step_times = [], []
     with torch.inference_mode(), autocast(device, use_amp):
-        for _ in range(env_steps):
-            replans = len(policy.plan_log)
-            t = time.perf_counter()
-            policy.select_action(obs)
-            if device == "cuda":
-                torch.cuda.synchronize()
-            dt = time.perf_counter() - t
-            (plan_times if len(policy.plan_log) > replans else step_times).append(dt)
+        for obs in observations:
+            policy.reset()
+            for step in range(env_steps):
+                replans = len(policy.plan_log)
+                t = time.perf_counter()
+                policy.select_action(obs)
+                if device == "cuda":
+                    torch.cuda.synchronize()
+                dt = time.perf_counter() - t
+                if len(policy.plan_log) == replans:
+                    step_times.append(dt)
+                elif step > 0:  # an episode's first plan is not timed (see below)
+                    plan_times.append(dt)
     cfg = policy.config
     k = cfg.n_action_steps
     # the first plan of an episode is not timed: with a warm start, the later ones refine fewer candidates
     candidates = (
         cfg.warm_start_goal_offsets if cfg.warm_start_alpha is not None else cfg.planning_goal_indices
     )
-    per_plan, per_follow = float(np.median(plan_times[1:])), float(np.median(step_times))
+    per_plan, per_follow = float(np.median(plan_times)), float(np.median(step_times))
     return {
         "plan_ms_per_call": 1000 * per_plan,
         "ms_per_env_step": 1000 * (per_plan + (k - 1) * per_follow) / k,
@@ -195,6 +215,27 @@ def time_planning(
         "inference_refine_steps": cfg.num_inference_refine_steps,
         "n_envs": n_envs,
     }
+
+
+def load_for_planning(policy_path: str, overrides: dict, device: str) -> tuple:
+    """A trained checkpoint (its config with ``overrides``) and its env's five task starts, normalized by
+    its own preprocessor."""
+    import dataclasses
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_near.core.checkpoints import load_policy
+    from lerobot_near.tools.release import env_task_of, golden_observations
+
+    config = dataclasses.replace(PreTrainedConfig.from_pretrained(policy_path), device=device, **overrides)
+    policy = load_policy(None, policy_path, config=config).to(device)
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=policy_path)
+    observations = [
+        pre({OBS_STATE: torch.tensor([ob["state"]]), OBS_GOAL: torch.tensor([ob["goal"]])})
+        for ob in golden_observations(env_task_of(Path(policy_path)))
+    ]
+    return policy, [{k: o[k] for k in (OBS_STATE, OBS_GOAL)} for o in observations]
 
 
 def main():
@@ -226,6 +267,12 @@ def main():
         "settings: --policy.num_inference_refine_steps=1 --policy.warm_start_alpha=0.5)",
     )
     p.add_argument(
+        "--policy_path",
+        default=None,
+        help="with --planning_only: time this trained checkpoint's planning (near or near_graph) from its "
+        "env's task starts, --policy.* overriding its inference settings",
+    )
+    p.add_argument(
         "--profile",
         action="store_true",
         help="also profile the training step: time per op, and each "
@@ -255,8 +302,10 @@ def main():
             )
         )
         return
+    if args.policy_path and not args.planning_only:
+        p.error("--policy_path times a checkpoint's planning: add --planning_only")
     torch.manual_seed(0)
-    policy = build_policy(overrides, args.device)
+    policy = None if args.policy_path else build_policy(overrides, args.device)
     result = {
         "device": args.device,
         "torch_threads": torch.get_num_threads(),
@@ -273,7 +322,13 @@ def main():
         print(json.dumps(result, indent=1))
         return
     if args.planning_only:
-        result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp))
+        observations = None
+        if args.policy_path:
+            from lerobot_near.hardware import machine_info
+
+            policy, observations = load_for_planning(args.policy_path, overrides, args.device)
+            result.update(policy_path=args.policy_path, policy_type=policy.name, machine=machine_info())
+        result.update(time_planning(policy, args.env_steps, 1, args.device, args.use_amp, observations))
         print(json.dumps(result, indent=1))
         return
     result.update(time_training(policy, args.batch_size, args.steps, args.warmup, args.device, args.use_amp))

@@ -211,3 +211,40 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
     from huggingface_hub import ModelCard
 
     assert ModelCard(card).data.eval_results[0].metric_value == 99.6
+
+
+def test_the_card_states_the_planning_speed_that_benchmarks_speed_measured(graph_checkpoint, tmp_path):
+    from benchmarks import speed
+    from lerobot_near.core.errors import ConfigError
+
+    # the checkpoint's own planning, from its env's five task starts, with an inference override
+    policy, observations = speed.load_for_planning(
+        str(graph_checkpoint), {"candidate_goal_indices": [3, 5]}, "cpu"
+    )
+    assert policy.name == "near_graph" and len(observations) == 5
+    timing = speed.time_planning(policy, 9, 1, "cpu", observations=observations)
+    assert timing["candidates"] == 2 * policy.config.samples_per_candidate and timing["plan_ms_per_call"] > 0
+    planning = {
+        **timing,
+        "torch_threads": 1,
+        "use_amp": False,
+        "overrides": {"candidate_goal_indices": [3, 5]},
+    }
+    planning_path = tmp_path / "planning.json"
+    planning_path.write_text(json.dumps({"machine": {"cpu_model": "AMD EPYC"}, **planning}))
+    dest = tmp_path / "rel"
+    cfg = release.ReleaseConfig(
+        policy_path=str(graph_checkpoint), planning_path=str(planning_path), output_dir=str(dest)
+    )
+    release.build_release(cfg)
+    card = (dest / "README.md").read_text()
+    assert f"**{timing['plan_ms_per_call']:.1f} ms per replanning call**" in card
+    assert (
+        f"{timing['ms_per_env_step']:.1f} ms per env step" in card and "candidate_goal_indices [3, 5]" in card
+    )
+    # a file that is not such a timing is refused before anything is written
+    planning_path.write_text(json.dumps({"overall": 98}))
+    cfg.output_dir = str(tmp_path / "other")
+    with pytest.raises(ConfigError, match="no planning timing"):
+        release.build_release(cfg)
+    assert not (tmp_path / "other").exists()

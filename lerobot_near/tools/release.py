@@ -39,6 +39,9 @@ class ReleaseConfig:
     policy_path: str | None = None
     # The benchmark's result file for that run (benchmarks/reports/<budget>/runs/<run>.json), for the card.
     result_path: str | None = None
+    # Planning speed for the card: the JSON `python -m benchmarks.speed --planning_only --policy_path=<the
+    # checkpoint>` printed (ms per replanning call and per env step, its CPU, threads and dtype).
+    planning_path: str | None = None
     # The release folder to write (or, with only --push_to_hub, to upload).
     output_dir: str = "pretrained/near-cube-single-play"
     # Replace an existing release folder (only one this tool wrote: it has a config.json and a model card).
@@ -98,6 +101,12 @@ def build_release(cfg: ReleaseConfig) -> Path:
     src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
     check_free(dest, cfg.overwrite, is_release_folder, "a release folder (config.json and README.md)")
     result = json.loads(Path(cfg.result_path).read_text()) if cfg.result_path else None
+    planning = json.loads(Path(cfg.planning_path).read_text()) if cfg.planning_path else None
+    if planning is not None and "plan_ms_per_call" not in planning:
+        raise ConfigError(
+            f"{cfg.planning_path} is no planning timing (no plan_ms_per_call): give the JSON that "
+            "python -m benchmarks.speed --planning_only --policy_path=<checkpoint> prints."
+        )
     policy = load_released(str(src))
     if result and policy.name == "near_graph":
         if not result.get("near_graph"):
@@ -115,7 +124,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
         tmp.mkdir()
         save_beside_processors(policy, src, tmp)
         (tmp / MODEL_CARD).write_text(
-            model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src))
+            model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src), planning)
         )
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
@@ -248,8 +257,30 @@ def _recipe(recipe: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in recipe.items())
 
 
+def planning_line(planning: dict) -> str:
+    """The card's planning speed, from benchmarks.speed's JSON: per call, per env step, and what it ran on."""
+    machine = planning.get("machine") or {}
+    settings = ", ".join(f"{k} {v}" for k, v in (planning.get("overrides") or {}).items())
+    candidates = (
+        f"{planning.get('candidates', '?')} candidates x {planning.get('inference_refine_steps', '?')}"
+    )
+    dtype = "bf16 autocast" if planning.get("use_amp") else "fp32"
+    return (
+        f"Planning: **{planning['plan_ms_per_call']:.1f} ms per replanning call** ({candidates} refinement "
+        f"steps{'; ' + settings if settings else ''}), {planning['ms_per_env_step']:.1f} ms per env step, on "
+        f"{machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
+        f"{planning.get('torch_threads', '?')} torch thread(s), {dtype} "
+        "(`python -m benchmarks.speed --planning_only --policy_path=<this folder>`)."
+    )
+
+
 def model_card(
-    config, result: dict | None, name: str, facts: dict | None = None, env_task: str = "cube-single-v0"
+    config,
+    result: dict | None,
+    name: str,
+    facts: dict | None = None,
+    env_task: str = "cube-single-v0",
+    planning: dict | None = None,
 ) -> str:
     from lerobot_near.envs.names import resolve_task
 
@@ -282,6 +313,8 @@ def model_card(
         f"weights: {facts.get('weights', 'as saved by the training run')}. It plans in fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
+    if planning:
+        lines += ["", planning_line(planning)]
     if layer:
         lines += [
             "",
