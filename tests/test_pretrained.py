@@ -20,6 +20,7 @@ ROOT = Path(__file__).parents[1]
 RELEASES = [
     "near-cube-single-play",
     "near-cube-single-noisy",
+    "near-graph-cube-double-play",
     "near-graph-puzzle-3x3-play",
     "near-graph-scene-play",
 ]
