@@ -11,7 +11,8 @@
    one held-out episode (and the share of such pairs it has no path for).
 2. Rollouts on OGBench's five tasks through LeRobot's own ``rollout`` (lerobot-eval's): success, and how often
    NEaR reaches the subgoal it is handed (a subgoal counts as reached when a later call starts in its node),
-   and the planning time per replanning call, the subgoal choice included.
+   and the planning time per replanning call, the subgoal choice included; also the graph's cost-to-go from
+   each episode's start, and how many starts are handed a subgoal at all (none: the layer passes the goal on).
 """
 
 from __future__ import annotations
@@ -130,6 +131,7 @@ def main(argv: list[str] | None = None) -> dict:
     import lerobot_near  # noqa: F401
     from lerobot_near.envs import OGBenchEnvConfig
     from lerobot_near.policies.near_graph.build import checkpoint_state_stats
+    from lerobot_near.policies.near_graph.graph import GOAL
 
     if (args.policy_path is None) == (args.dataset_root is None):
         p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> dict:
     per_task, started = {}, time.perf_counter()
     for _, tasks in env_cfg.create_envs(n_envs=args.batch_size, use_async_envs=False).items():
         for task_id, env in tasks.items():
-            stats = {"success": [], "handed": 0, "reached": 0, "length": []}
+            stats = {"success": [], "handed": 0, "reached": 0, "length": [], "start_cost": [], "far_start": 0}
             for first in range(0, args.n_episodes, args.batch_size):
                 seeds = [args.seed + first + i for i in range(args.batch_size)]
                 set_seed(seeds[0])
@@ -203,6 +205,9 @@ def main(argv: list[str] | None = None) -> dict:
                     h, r = subgoal_reach(policy.plan_log, row, n_calls, policy.graph.cells)
                     stats["handed"] += h
                     stats["reached"] += r
+                    start = policy.plan_log[0]  # the episode's first call (the batch starts together)
+                    stats["start_cost"].append(float(start["cost_to_go"][row]))
+                    stats["far_start"] += int(start["subgoal_node"][row] != GOAL)
                     stats["success"].append(bool(out["success"][row].any()))
                     stats["length"].append(steps)
             env.close()
@@ -212,6 +217,9 @@ def main(argv: list[str] | None = None) -> dict:
                 "subgoals_handed": stats["handed"],
                 "subgoal_reach_rate": stats["reached"] / stats["handed"] if stats["handed"] else None,
                 "median_length": float(np.median(stats["length"])),
+                "start_cost_to_go_median": float(np.median(stats["start_cost"])),
+                "start_cost_to_go_max": float(np.max(stats["start_cost"])),
+                "starts_handed_a_subgoal": stats["far_start"],
             }
             print(task_id, per_task[int(task_id)], flush=True)
     handed = sum(t["subgoals_handed"] for t in per_task.values())

@@ -220,16 +220,19 @@ def time_planning(
 def load_for_planning(policy_path: str, overrides: dict, device: str) -> tuple:
     """A trained checkpoint (its config with ``overrides``) and its env's five task starts, normalized by
     its own preprocessor."""
+    import contextlib
     import dataclasses
+    import sys
 
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     from lerobot_near.core.checkpoints import load_policy
     from lerobot_near.tools.release import env_task_of, golden_observations
 
     config = dataclasses.replace(PreTrainedConfig.from_pretrained(policy_path), device=device, **overrides)
-    policy = load_policy(None, policy_path, config=config).to(device)
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot prints as it loads: stdout stays the JSON alone
+        policy = load_policy(get_policy_class(config.type), policy_path, config=config).to(device)
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=policy_path)
     observations = [
         pre({OBS_STATE: torch.tensor([ob["state"]]), OBS_GOAL: torch.tensor([ob["goal"]])})

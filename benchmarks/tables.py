@@ -168,6 +168,11 @@ def architecture(result: dict) -> tuple | None:
     return None if recorded is None else (recorded.get("n_layers"), recorded.get("optimizer_lr"))
 
 
+def suite_recipe(result: dict) -> tuple:
+    """A NEaR row of the suite table: the run's recipe at its recorded model size and lr."""
+    return (*recipe(result), architecture(result))
+
+
 def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
     """NEaR (one row per recipe: the shipped config and each variant, at each model size and learning rate
     its runs recorded, its seeds pooled across tags and machines) and GCIQL (the shipped config) on the suite
@@ -207,13 +212,13 @@ def suite_table(by: dict, train_seconds: float | None = None) -> list[str]:
         recipes: dict[tuple, list[dict]] = {}
         for r in found:
             if r["method"] == "near":
-                recipes.setdefault((*recipe(r), architecture(r)), []).append(r)
+                recipes.setdefault(suite_recipe(r), []).append(r)
         layers = [r for r in found if r["method"] == "near_graph"]  # the near_graph rows of the same runs
         ref = SUITE_REFERENCES[name]
         for key, runs in sorted(recipes.items(), key=lambda kv: order(kv[0])):
             tags = {r.get("tag", "") for r in runs}
             best = f"{ref['best']} ({ref['best_method']})"
-            layer = cell([r for r in layers if (*recipe(r)[1:], architecture(r)) == key[1:]])
+            layer = cell([r for r in layers if suite_recipe(r)[1:] == key[1:]])
             rows.append(
                 f"| {name} | {label(key, tags)} | {cell(runs)} | {layer} | {gciql} | {ref['gciql_ogbench']} "
                 f"| {best} |"
