@@ -17,6 +17,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+PROFILED_EVAL = [sys.executable, "-m", "benchmarks.profiled_eval"]
 
 
 # glibc malloc returns every freed block over its mmap threshold to the kernel, so each of a training step's
@@ -127,17 +128,20 @@ def evaluate(
     extra_args: tuple[str, ...] = (),
     task: str = "cube-single-v0",
     batch_size: int = 1,
+    profiled: bool = False,
 ) -> dict:
     """lerobot-eval on the five tasks of OGBench env ``task`` (cached in ``out``); ``extra_args`` e.g. policy
     overrides; ``batch_size`` envs stepped together in this process (one batched planning call for all of
     them). LeRobot's default, one process per env, costs ~0.8 GB each and no speed on a core per run: two
-    evaluations of 10 envs side by side ran this project's 24 GiB machine out of memory."""
+    evaluations of 10 envs side by side ran this project's 24 GiB machine out of memory. ``profiled``:
+    through `benchmarks.profiled_eval`, the same evaluation that also returns the median steps to success,
+    episodes per minute and where the time went."""
     info_path = out / "eval_info.json"
     if not info_path.exists():
         if out.exists():
             shutil.rmtree(out)
         cmd = [
-            str(BIN / "lerobot-eval"),
+            *(PROFILED_EVAL if profiled else [str(BIN / "lerobot-eval")]),
             f"--policy.path={ckpt}",
             f"--policy.device={device}",
             "--env.type=ogbench",
@@ -154,11 +158,15 @@ def evaluate(
     info = json.loads(info_path.read_text())
     # string keys, as they come back from result.json
     per_task = {str(t["task_id"]): 100 * float(np.mean(t["metrics"]["successes"])) for t in info["per_task"]}
-    return {
+    result = {
         "per_task": per_task,
         "overall": float(info["overall"]["pc_success"]),
         "eval_s": info["overall"].get("eval_s"),
     }
+    if profiled:
+        profile = json.loads((out / "episodes.json").read_text())
+        result.update({k: v for k, v in profile.items() if k not in ("episodes", "success_per_task")})
+    return result
 
 
 def git_revision() -> str:

@@ -7,9 +7,10 @@
 
 Planning knobs (replanning period K, refinement steps T, noise draws per candidate, candidate t_g) only act at
 inference, so they can be tuned on one checkpoint in minutes. Each setting is ``label:flag flag ...`` with
-lerobot-eval flags; an empty flag list (``default:``) keeps the checkpoint's own config. Writes ``sweep.md``
-(success per task and overall, one row per checkpoint and setting) and ``sweep.json`` under ``--out``;
-finished evaluations are cached there.
+lerobot-eval flags; an empty flag list (``default:``) keeps the checkpoint's own config. Each evaluation runs
+through `benchmarks.profiled_eval` (lerobot-eval, recording steps and time). Writes ``sweep.md`` (success per
+task and overall, median env steps to success and episodes per minute, one row per checkpoint and setting)
+and ``sweep.json`` under ``--out``; finished evaluations are cached there.
 """
 
 from __future__ import annotations
@@ -70,7 +71,15 @@ def main(argv: list[str] | None = None) -> list[dict]:
             name = f"ckpt{i}_" + "".join(c if c.isalnum() else "_" for c in label)
             task = args.env_task or trained_env_task(Path(ckpt))
             res = evaluate(
-                Path(ckpt), out / name, args.n_episodes, args.device, env, flags, task, args.eval_batch_size
+                Path(ckpt),
+                out / name,
+                args.n_episodes,
+                args.device,
+                env,
+                flags,
+                task,
+                args.eval_batch_size,
+                profiled=True,
             )
             rows.append(
                 {
@@ -86,14 +95,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     lines = [
         f"Inference sweep, {args.n_episodes} episodes per task × 5 tasks, success in %.",
         "",
-        "| checkpoint | setting | flags | task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| checkpoint | setting | flags | task 1 | task 2 | task 3 | task 4 | task 5 | overall "
+        "| median steps to success | episodes / min |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         tasks = " | ".join(f"{r['per_task'][str(t)]:.0f}" for t in range(1, 6))
         flags = " ".join(r["flags"]) or "(checkpoint's config)"
+        steps = "–" if r["median_steps_to_success"] is None else f"{r['median_steps_to_success']:g}"
         lines.append(
-            f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** |"
+            f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** "
+            f"| {steps} | {r['episodes_per_min']:.1f} |"
         )
     write_text_atomic(out / "sweep.md", "\n".join(lines) + "\n")
     write_text_atomic(out / "sweep.json", json.dumps(rows, indent=1))

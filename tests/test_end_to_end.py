@@ -122,6 +122,13 @@ def test_lerobot_train_then_lerobot_eval_on_every_task(tiny_dataset, tmp_path):
     assert sorted(rows[0]["per_task"]) == ["1", "2", "3", "4", "5"]
     table = (tmp_path / "sweep" / "sweep.md").read_text()
     assert "| K=1 | `--policy.n_action_steps=1 --env.episode_length=4` |" in table
+    # each evaluation went through benchmarks.profiled_eval: lerobot-eval's episodes, with steps and time
+    episodes = json.loads((tmp_path / "sweep" / "ckpt0_K_1" / "episodes.json").read_text())["episodes"]
+    assert sorted(e["task_id"] for e in episodes) == [1, 2, 3, 4, 5]
+    assert all(e["steps"] == 4 and not e["success"] for e in episodes)  # 4 steps cannot lift a cube
+    assert rows[0]["env_steps"] == 5 * 4 and rows[0]["median_steps_to_success"] is None
+    assert rows[0]["seconds"]["select_action"] > 0 and rows[0]["seconds"]["env_step"] > 0
+    assert "| median steps to success | episodes / min |" in table
 
 
 def test_sweep_settings_are_validated():

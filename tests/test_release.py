@@ -248,3 +248,38 @@ def test_the_card_states_the_planning_speed_that_benchmarks_speed_measured(graph
     with pytest.raises(ConfigError, match="no planning timing"):
         release.build_release(cfg)
     assert not (tmp_path / "other").exists()
+
+
+def test_the_card_states_the_steps_to_success_that_profiled_eval_recorded(graph_checkpoint, tmp_path):
+    from benchmarks.profiled_eval import EpisodeRecorder, summarise
+    from lerobot_near.core.errors import ConfigError
+
+    recorder = EpisodeRecorder()
+    # tasks 1-5, two episodes each: task t succeeds at 40 + t and 60 + t steps, task 5's second fails
+    for t in range(1, 6):
+        for k, steps in enumerate((40 + t, 60 + t if t < 5 else None)):
+            recorder.episodes.append(
+                {
+                    "task_id": t,
+                    "seed": k,
+                    "success": steps is not None,
+                    "steps_to_success": steps,
+                    "steps": 200,
+                }
+            )
+    episodes_path = tmp_path / "episodes.json"
+    episodes_path.write_text(json.dumps(summarise(recorder, n_episodes=2, eval_s=60.0)))
+    dest = tmp_path / "rel"
+    cfg = release.ReleaseConfig(
+        policy_path=str(graph_checkpoint), episodes_path=str(episodes_path), output_dir=str(dest)
+    )
+    release.build_release(cfg)
+    card = (dest / "README.md").read_text()
+    # the median over the 9 successes (41, 42, 43, 44, 45, 61, 62, 63, 64) and each task's
+    assert "a median of **45 env steps**" in card and "(tasks 1-5: 51 / 52 / 53 / 54 / 45)" in card
+    assert "2 episodes per task at 90.0 % success" in card
+    episodes_path.write_text(json.dumps({"overall": 98}))
+    cfg.output_dir = str(tmp_path / "other")
+    with pytest.raises(ConfigError, match="no steps to success"):
+        release.build_release(cfg)
+    assert not (tmp_path / "other").exists()

@@ -42,6 +42,9 @@ class ReleaseConfig:
     # Planning speed for the card: the JSON `python -m benchmarks.speed --planning_only --policy_path=<the
     # checkpoint>` printed (ms per replanning call and per env step, its CPU, threads and dtype).
     planning_path: str | None = None
+    # Steps to success for the card: the episodes.json that `python -m benchmarks.profiled_eval`
+    # (lerobot-eval, recording each episode's env steps) wrote evaluating the checkpoint.
+    episodes_path: str | None = None
     # The release folder to write (or, with only --push_to_hub, to upload).
     output_dir: str = "pretrained/near-cube-single-play"
     # Replace an existing release folder (only one this tool wrote: it has a config.json and a model card).
@@ -107,6 +110,12 @@ def build_release(cfg: ReleaseConfig) -> Path:
             f"{cfg.planning_path} is no planning timing (no plan_ms_per_call): give the JSON that "
             "python -m benchmarks.speed --planning_only --policy_path=<checkpoint> prints."
         )
+    episodes = json.loads(Path(cfg.episodes_path).read_text()) if cfg.episodes_path else None
+    if episodes is not None and "median_steps_to_success" not in episodes:
+        raise ConfigError(
+            f"{cfg.episodes_path} holds no steps to success (no median_steps_to_success): give the "
+            "episodes.json that python -m benchmarks.profiled_eval wrote beside its eval_info.json."
+        )
     policy = load_released(str(src))
     if result and policy.name == "near_graph":
         if not result.get("near_graph"):
@@ -124,7 +133,9 @@ def build_release(cfg: ReleaseConfig) -> Path:
         tmp.mkdir()
         save_beside_processors(policy, src, tmp)
         (tmp / MODEL_CARD).write_text(
-            model_card(policy.config, result, dest.name, training_facts(src), env_task_of(src), planning)
+            model_card(
+                policy.config, result, dest.name, training_facts(src), env_task_of(src), planning, episodes
+            )
         )
     if cfg.golden_path:
         write_text_atomic(cfg.golden_path, json.dumps(golden_actions(dest), indent=1))
@@ -274,6 +285,23 @@ def planning_line(planning: dict) -> str:
     )
 
 
+def steps_line(episodes: dict) -> str:
+    """The card's steps to success, from benchmarks.profiled_eval's episodes.json: the median over the
+    evaluation's successful episodes, overall and per task."""
+    per_task = episodes.get("median_steps_to_success_per_task") or {}
+    tasks = " / ".join("–" if v is None else f"{v:g}" for _, v in sorted(per_task.items()))
+    success = episodes.get("success_per_task") or {}
+    overall = sum(success.values()) / len(success) if success else None
+    median = episodes["median_steps_to_success"]
+    return (
+        f"Steps to success: a median of **{'–' if median is None else f'{median:g}'} env steps** over the "
+        f"successful episodes (tasks 1-5: {tasks}), {episodes.get('n_episodes_per_task', '?')} episodes per "
+        "task"
+        + (f" at {overall:.1f} % success" if overall is not None else "")
+        + " (`python -m benchmarks.profiled_eval`, lerobot-eval recording each episode's steps)."
+    )
+
+
 def model_card(
     config,
     result: dict | None,
@@ -281,6 +309,7 @@ def model_card(
     facts: dict | None = None,
     env_task: str = "cube-single-v0",
     planning: dict | None = None,
+    episodes: dict | None = None,
 ) -> str:
     from lerobot_near.envs.names import resolve_task
 
@@ -338,6 +367,7 @@ def model_card(
             "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
             "|---|---|---|---|---|---|",
             f"| {tasks} | **{final['overall']:.0f}** |",
+            *(["", steps_line(episodes)] if episodes else []),
             "",
             "## Training",
             "",
