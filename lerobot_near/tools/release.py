@@ -344,6 +344,8 @@ def model_card(
     ]
     if planning:
         lines += ["", planning_line(planning)]
+    if episodes:
+        lines += ["", steps_line(episodes)]
     if layer:
         lines += [
             "",
@@ -367,7 +369,6 @@ def model_card(
             "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
             "|---|---|---|---|---|---|",
             f"| {tasks} | **{final['overall']:.0f}** |",
-            *(["", steps_line(episodes)] if episodes else []),
             "",
             "## Training",
             "",
