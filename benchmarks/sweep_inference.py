@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         flags = " ".join(r["flags"]) or "(checkpoint's config)"
         steps = "–" if r["median_steps_to_success"] is None else f"{r['median_steps_to_success']:g}"
         lines.append(
-            f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.0f}** "
+            f"| `{r['policy_path']}` | {r['setting']} | `{flags}` | {tasks} | **{r['overall']:.1f}** "
             f"| {steps} | {r['episodes_per_min']:.1f} |"
         )
     write_text_atomic(out / "sweep.md", "\n".join(lines) + "\n")

@@ -283,3 +283,21 @@ def test_the_card_states_the_steps_to_success_that_profiled_eval_recorded(graph_
     with pytest.raises(ConfigError, match="no steps to success"):
         release.build_release(cfg)
     assert not (tmp_path / "other").exists()
+
+
+def test_a_release_can_ship_a_measured_candidate_set(graph_checkpoint, tmp_path):
+    from lerobot_near.core.errors import ConfigError
+
+    dest = tmp_path / "rel"
+    cfg = release.ReleaseConfig(
+        policy_path=str(graph_checkpoint), candidate_goal_indices=[3, 5], output_dir=str(dest)
+    )
+    release.build_release(cfg)
+    assert json.loads((dest / "config.json").read_text())["candidate_goal_indices"] == [3, 5]
+    assert release.load_released(str(dest)).config.planning_goal_indices == [3, 5]
+    assert "from 2 candidate goal indices [3, 5] x" in (dest / "README.md").read_text()
+    # indices the checkpoint's horizon cannot hold are refused before anything is written
+    cfg.candidate_goal_indices, cfg.output_dir = [0, 99], str(tmp_path / "other")
+    with pytest.raises(ConfigError, match="outside"):
+        release.build_release(cfg)
+    assert not (tmp_path / "other").exists()

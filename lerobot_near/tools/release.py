@@ -18,7 +18,7 @@ that reproduces it, read from the benchmark's result file.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import torch
@@ -45,6 +45,9 @@ class ReleaseConfig:
     # Steps to success for the card: the episodes.json that `python -m benchmarks.profiled_eval`
     # (lerobot-eval, recording each episode's env steps) wrote evaluating the checkpoint.
     episodes_path: str | None = None
+    # The candidate goal indices t_g the release plans with (Eq. 12), e.g. [3,5,7,9,11,13,15]: an inference
+    # setting measured in benchmarks/reports/ (default: the checkpoint's own).
+    candidate_goal_indices: list[int] | None = None
     # The release folder to write (or, with only --push_to_hub, to upload).
     output_dir: str = "pretrained/near-cube-single-play"
     # Replace an existing release folder (only one this tool wrote: it has a config.json and a model card).
@@ -117,6 +120,9 @@ def build_release(cfg: ReleaseConfig) -> Path:
             "episodes.json that python -m benchmarks.profiled_eval wrote beside its eval_info.json."
         )
     policy = load_released(str(src))
+    if cfg.candidate_goal_indices is not None:
+        # the config's own check (the indices must lie after the prefix, inside the horizon), before any write
+        replace(policy.config, candidate_goal_indices=list(cfg.candidate_goal_indices))
     if result and policy.name == "near_graph":
         if not result.get("near_graph"):
             raise ConfigError(
@@ -126,6 +132,8 @@ def build_release(cfg: ReleaseConfig) -> Path:
             )
         result = layer_result(result)
     policy = inference_only(policy)
+    if cfg.candidate_goal_indices is not None:
+        policy.config.candidate_goal_indices = list(cfg.candidate_goal_indices)
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
@@ -338,7 +346,9 @@ def model_card(
         "",
         f"Policy: {config.n_layers} layers x {config.dim_model} wide energy transformer, "
         f"horizon {config.horizon}, tokens at env-step offsets {config.token_offsets}, "
-        f"goal clamped on dims {config.goal_dims or 'all'}, replanning every {config.n_action_steps} steps; "
+        f"goal clamped on dims {config.goal_dims or 'all'}, replanning every {config.n_action_steps} steps "
+        f"from {len(config.planning_goal_indices)} candidate goal indices {config.planning_goal_indices} x "
+        f"{config.num_inference_refine_steps} refinement steps; "
         f"weights: {facts.get('weights', 'as saved by the training run')}. It plans in fp32 by default; on a "
         "CPU with native bf16 (`python -m lerobot_near.hardware`) add `--policy.use_amp=true`.",
     ]
