@@ -99,7 +99,7 @@ def test_release_acts_like_the_checkpoint_with_only_inference_weights(checkpoint
     expected = release.actions_at(checkpoint, fixture["observations"])
     assert torch.allclose(torch.tensor(fixture["actions"]), torch.tensor(expected), atol=1e-6)
     card = (dest / "README.md").read_text()
-    assert "| 96 | 90 | 88 | 70 | 62 | **81** |" in card and "0123abcd" in card and "avx512_bf16" in card
+    assert "| 96 | 90 | 88 | 70 | 62 | **81.2** |" in card and "0123abcd" in card and "avx512_bf16" in card
     assert "--budget=cpu-1h --datasets=play --methods=near --seeds=0" in card
     assert "recipe: n_layers 2, optimizer_lr 0.001" in card
     # the measured success is also the hub's model-index metadata, overall first, then each task
@@ -207,7 +207,7 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
     )
     card = (dest / "README.md").read_text()
     assert "with its far-goal graph" in card and f"({config['graph_num_nodes']} nodes" in card
-    assert "| 100 | 100 | 100 | 100 | 100 | **100** |" in card  # the layer's evaluation, not NEaR's
+    assert "| 100 | 100 | 100 | 100 | 100 | **99.6** |" in card  # the layer's evaluation, not NEaR's
     from huggingface_hub import ModelCard
 
     assert ModelCard(card).data.eval_results[0].metric_value == 99.6

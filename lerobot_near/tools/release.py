@@ -378,7 +378,7 @@ def model_card(
             "",
             "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
             "|---|---|---|---|---|---|",
-            f"| {tasks} | **{final['overall']:.0f}** |",
+            f"| {tasks} | **{final['overall']:.1f}** |",
             "",
             "## Training",
             "",
