@@ -39,7 +39,7 @@ def test_shipped_checkpoint_gives_the_stored_actions(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [RELEASES[0], "near-graph-puzzle-3x3-play"])  # NEaR, and with its graph
+@pytest.mark.parametrize("name", [*RELEASES[:2], "near-graph-puzzle-3x3-play"])  # NEaR, and with its graph
 def test_shipped_checkpoint_loads_by_hub_id_offline(name, tmp_path):
     """What `--policy.path=<org>/<name>` resolves to once uploaded: huggingface_hub's cache layout
     (snapshots/<commit>/ and refs/main), read with no network."""
