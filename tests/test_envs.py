@@ -371,3 +371,41 @@ def test_only_ogbenchs_float32_box_warning_is_silenced():
     messages = [str(w.message) for w in caught]
     assert "precision lowered by casting to float32" in messages, messages
     assert any("float16" in m for m in messages), messages
+
+
+@pytest.mark.parametrize("task", ["cube-single-v0", "cube-double-v0", "scene-v0", "puzzle-3x3-v0"])
+def test_a_closed_env_is_reused_and_plays_the_same_episode_as_a_fresh_one(task):
+    """lerobot-eval closes each task's envs before the next: their built OGBench env (0.8 s of MuJoCo
+    compilation each) is handed on, and an episode on it is the one a fresh env plays from the same seed, with
+    the same goal objects."""
+    from lerobot_near.envs import ogbench as ogb
+
+    def episode(env, seed):
+        ob, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        obs = [ob["agent_pos"]]
+        for _ in range(25):
+            ob, *_ = env.step(rng.uniform(-1, 1, env.action_space.shape))
+            obs.append(ob["agent_pos"])
+        return np.stack(obs), ob["goal"]
+
+    ogb._IDLE_ENVS.clear()
+    first = ogb.OGBenchGoalEnv(task, task_id=2, render_goal=False, video=False)
+    episode(first, seed=3)  # another task's episode on it first
+    built = first.ogbench_env
+    first.close()
+    reused = ogb.OGBenchGoalEnv(task, task_id=1, render_goal=False, video=False)
+    assert reused.ogbench_env is built and not ogb._IDLE_ENVS[reused._task.make_name]
+    states, goal = episode(reused, seed=7)
+    ogb._IDLE_ENVS.clear()
+    fresh = ogb.OGBenchGoalEnv(task, task_id=1, render_goal=False, video=False)
+    assert fresh.ogbench_env is not built
+    fresh_states, fresh_goal = episode(fresh, seed=7)
+    np.testing.assert_array_equal(states, fresh_states)
+    # the task's goal: its objects; the goal state's arm pose comes from OGBench's IK solver, warm-started
+    # from its last solve, so it follows the history (as in OGBench's evaluation: one env, every episode)
+    dims = list(reused._spec.goal_dims)
+    np.testing.assert_array_equal(goal[dims], fresh_goal[dims])
+    for env in (reused, fresh):
+        env.close()
+    ogb._IDLE_ENVS.clear()

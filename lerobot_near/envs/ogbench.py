@@ -22,6 +22,16 @@ from .names import OGBenchTask, resolve_task
 
 GYM_ID = "lerobot_near/OGBenchGoal-v0"
 
+# Built OGBench envs that closed OGBenchGoalEnvs handed back, by OGBench env name, for the next one of that
+# env in this process. lerobot-eval builds `batch_size` envs per task and closes each task's before the next;
+# building one (compiling its MuJoCo model twice: the scene and its IK controller) takes about 0.8 s, a third
+# of an evaluation at batch 10 (benchmarks/reports/cpu-1h/release2.md). OGBench's reset re-initialises what an
+# episode depends on, so a reused env plays the episode a fresh one plays from the same seed, goal objects
+# included (tests/test_envs.py); the goal state's arm pose follows the env's history, as in OGBench's own
+# evaluation, which plays every episode on one env.
+_IDLE_ENVS: dict[str, list] = {}
+MAX_IDLE_ENVS = 64  # per OGBench env: what lerobot-eval's largest batches hold, not an unbounded cache
+
 
 @dataclass(frozen=True)
 class OGBenchSpec:
@@ -143,7 +153,8 @@ class OGBenchGoalEnv(gym.Env):
     def ogbench_env(self):
         """The unwrapped OGBench env (built on demand), e.g. for tests or oracles."""
         if self._env is None:
-            self._env = make_ogbench(self._task).unwrapped
+            idle = _IDLE_ENVS.get(self._task.make_name)
+            self._env = idle.pop() if idle else make_ogbench(self._task).unwrapped
             # the first reset compiles the model, so the renderer can exist
             self._env.reset(options={"task_id": self.task_id})
         return self._env
@@ -185,12 +196,17 @@ class OGBenchGoalEnv(gym.Env):
         return frame
 
     def close(self):
-        """Free the MuJoCo renderer (a GL context) with the env; OGBench's own close keeps it."""
+        """Free the MuJoCo renderer (a GL context; OGBench's own close keeps it), and hand the built OGBench
+        env on to the next env of its kind in this process (`_IDLE_ENVS`)."""
         if self._env is not None:
             if getattr(self._env, "_renderer", None) is not None:
                 self._env._renderer.close()
                 self._env._renderer = None
-            self._env.close()
+            idle = _IDLE_ENVS.setdefault(self._task.make_name, [])
+            if len(idle) < MAX_IDLE_ENVS:
+                idle.append(self._env)
+            else:
+                self._env.close()
             self._env = None
 
     def _observation(self, ob) -> dict[str, np.ndarray]:
