@@ -165,7 +165,9 @@ def evaluate(
     }
     if profiled:
         profile = json.loads((out / "episodes.json").read_text())
-        result.update({k: v for k, v in profile.items() if k not in ("episodes", "success_per_task")})
+        # success is already above (lerobot-eval's own); the episodes stay in the file
+        skip = ("episodes", "success", "success_per_task")
+        result.update({k: v for k, v in profile.items() if k not in skip})
     return result
 
 

@@ -85,7 +85,8 @@ class EpisodeRecorder:
         return recorded_rollout
 
 
-def success_rates(by_task: dict[int, list[dict]]) -> dict[str, float]:
+def success_rates(by_task: dict) -> dict[str, float]:
+    """Success in % of each group of episodes, keyed by the group's name as a string."""
     return {str(t): 100 * sum(e["success"] for e in eps) / len(eps) for t, eps in by_task.items()}
 
 
@@ -111,9 +112,8 @@ def summarise(recorder: EpisodeRecorder, n_episodes: int, eval_s: float) -> dict
         "n_episodes_per_task": n_episodes,
         "median_steps_to_success": median_steps(every),
         "median_steps_to_success_per_task": {str(t): median_steps(eps) for t, eps in kept.items()},
-        "success_per_task": {
-            str(t): 100 * sum(e["success"] for e in eps) / len(eps) for t, eps in kept.items()
-        },
+        "success": success_rates({"overall": every})["overall"],
+        "success_per_task": success_rates(kept),
         "eval_s": eval_s,
         "episodes_per_min": 60 * len(every) / eval_s if eval_s else None,
         "env_steps": recorder.env_steps,

@@ -213,9 +213,18 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
     assert ModelCard(card).data.eval_results[0].metric_value == 99.6
 
 
+def _refused_before_writing(cfg, tmp_path, match: str) -> None:
+    """build_release refuses cfg with a ConfigError naming the problem, and writes no release folder."""
+    from lerobot_near.core.errors import ConfigError
+
+    cfg.output_dir = str(tmp_path / "other")
+    with pytest.raises(ConfigError, match=match):
+        release.build_release(cfg)
+    assert not (tmp_path / "other").exists()
+
+
 def test_the_card_states_the_planning_speed_that_benchmarks_speed_measured(graph_checkpoint, tmp_path):
     from benchmarks import speed
-    from lerobot_near.core.errors import ConfigError
 
     # the checkpoint's own planning, from its env's five task starts, with an inference override
     policy, observations = speed.load_for_planning(
@@ -244,15 +253,11 @@ def test_the_card_states_the_planning_speed_that_benchmarks_speed_measured(graph
     )
     # a file that is not such a timing is refused before anything is written
     planning_path.write_text(json.dumps({"overall": 98}))
-    cfg.output_dir = str(tmp_path / "other")
-    with pytest.raises(ConfigError, match="no planning timing"):
-        release.build_release(cfg)
-    assert not (tmp_path / "other").exists()
+    _refused_before_writing(cfg, tmp_path, "no planning timing")
 
 
 def test_the_card_states_the_steps_to_success_that_profiled_eval_recorded(graph_checkpoint, tmp_path):
     from benchmarks.profiled_eval import EpisodeRecorder, summarise
-    from lerobot_near.core.errors import ConfigError
 
     recorder = EpisodeRecorder()
     # tasks 1-5, two episodes each: task t succeeds at 40 + t and 60 + t steps, task 5's second fails
@@ -279,14 +284,10 @@ def test_the_card_states_the_steps_to_success_that_profiled_eval_recorded(graph_
     assert "a median of **45 env steps**" in card and "(tasks 1-5: 51 / 52 / 53 / 54 / 45)" in card
     assert "2 episodes per task at 90.0 % success" in card
     episodes_path.write_text(json.dumps({"overall": 98}))
-    cfg.output_dir = str(tmp_path / "other")
-    with pytest.raises(ConfigError, match="no steps to success"):
-        release.build_release(cfg)
-    assert not (tmp_path / "other").exists()
+    _refused_before_writing(cfg, tmp_path, "no steps to success")
 
 
 def test_a_release_can_ship_a_measured_candidate_set(graph_checkpoint, tmp_path):
-    from lerobot_near.core.errors import ConfigError
 
     dest = tmp_path / "rel"
     cfg = release.ReleaseConfig(
@@ -297,7 +298,5 @@ def test_a_release_can_ship_a_measured_candidate_set(graph_checkpoint, tmp_path)
     assert release.load_released(str(dest)).config.planning_goal_indices == [3, 5]
     assert "from 2 candidate goal indices [3, 5] x" in (dest / "README.md").read_text()
     # indices the checkpoint's horizon cannot hold are refused before anything is written
-    cfg.candidate_goal_indices, cfg.output_dir = [0, 99], str(tmp_path / "other")
-    with pytest.raises(ConfigError, match="outside"):
-        release.build_release(cfg)
-    assert not (tmp_path / "other").exists()
+    cfg.candidate_goal_indices = [0, 99]
+    _refused_before_writing(cfg, tmp_path, "outside")

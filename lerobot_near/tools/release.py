@@ -123,6 +123,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
     if cfg.candidate_goal_indices is not None:
         # the config's own check (the indices must lie after the prefix, inside the horizon), before any write
         replace(policy.config, candidate_goal_indices=list(cfg.candidate_goal_indices))
+        policy.config.candidate_goal_indices = list(cfg.candidate_goal_indices)
     if result and policy.name == "near_graph":
         if not result.get("near_graph"):
             raise ConfigError(
@@ -131,9 +132,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
                 "built this folder (benchmarks/reports/<budget>/runs/<run>.json)."
             )
         result = layer_result(result)
-    policy = inference_only(policy)
-    if cfg.candidate_goal_indices is not None:
-        policy.config.candidate_goal_indices = list(cfg.candidate_goal_indices)
+    policy = inference_only(policy)  # the same config object, the candidates above included
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
@@ -298,8 +297,7 @@ def steps_line(episodes: dict) -> str:
     evaluation's successful episodes, overall and per task."""
     per_task = episodes.get("median_steps_to_success_per_task") or {}
     tasks = " / ".join("–" if v is None else f"{v:g}" for _, v in sorted(per_task.items()))
-    success = episodes.get("success_per_task") or {}
-    overall = sum(success.values()) / len(success) if success else None
+    overall = episodes.get("success")
     median = episodes["median_steps_to_success"]
     return (
         f"Steps to success: a median of **{'–' if median is None else f'{median:g}'} env steps** over the "
