@@ -130,8 +130,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     import lerobot_near  # noqa: F401
     from lerobot_near.envs import OGBenchEnvConfig
-    from lerobot_near.policies.near_graph.build import checkpoint_state_stats
     from lerobot_near.policies.near_graph.graph import GOAL
+    from lerobot_near.tools.build_graph import checkpoint_state_stats
 
     if (args.policy_path is None) == (args.dataset_root is None):
         p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")
@@ -142,7 +142,10 @@ def main(argv: list[str] | None = None) -> dict:
             "graph_cell_radii": args.graph_cell_radii,
             "task": args.task,
             "graph_build_s": build_s,
-            "graph": {"nodes": policy.config.graph_num_nodes, "edges": policy.config.graph_num_edges},
+            "graph": {
+                "nodes": policy.config.graph_built.num_nodes,
+                "edges": policy.config.graph_built.num_edges,
+            },
         }
         if args.val_root:
             result["distance"] = graph_spearman(policy, stats, args.val_root)
@@ -161,8 +164,8 @@ def main(argv: list[str] | None = None) -> dict:
         "overrides": args.policy_overrides,
         "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
         "graph": {
-            "nodes": policy.config.graph_num_nodes,
-            "edges": policy.config.graph_num_edges,
+            "nodes": policy.config.graph_built.num_nodes,
+            "edges": policy.config.graph_built.num_edges,
             "reach_steps": policy.config.graph_reach_steps,
             "min_dwell": policy.config.graph_min_dwell,
         },
@@ -174,7 +177,7 @@ def main(argv: list[str] | None = None) -> dict:
         print("distance", result["distance"], flush=True)
 
     plan_s, choose_s = [], []
-    make_plan, choose = policy._make_plan, policy.subgoals
+    make_plan, choose = policy._make_plan, policy.planning_goal
 
     def timed(fn, sink):
         def wrapper(*a, **k):
@@ -185,7 +188,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         return wrapper
 
-    policy._make_plan, policy.subgoals = timed(make_plan, plan_s), timed(choose, choose_s)
+    policy._make_plan, policy.planning_goal = timed(make_plan, plan_s), timed(choose, choose_s)
     task_ids = [int(t) for t in args.task_ids.split(",")]
     env_cfg = OGBenchEnvConfig(task=args.task, task_ids=task_ids, render_goal=False, video=False)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy.config)

@@ -6,7 +6,7 @@ and the baselines ``gcbc`` and ``gciql``), the processor steps their checkpoints
 
     core/       the goal-conditioned contract all policies share
     policies/   near/, near_graph/ (NEaR under a far-goal graph), gcbc/, gciql/
-                (and ogbench_common/, what the two baselines share)
+                (and baselines_common/, what the two baselines share)
     envs/       --env.type=ogbench
     datasets/   lerobot-near-collect / lerobot-near-convert
 """

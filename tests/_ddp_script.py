@@ -33,8 +33,8 @@ def recording(fn, pick):
     return wrapper
 
 
+from lerobot_near.policies.baselines_common import goal_relabeling  # noqa: E402
 from lerobot_near.policies.near import modeling_near  # noqa: E402
-from lerobot_near.policies.ogbench_common import goal_relabeling  # noqa: E402
 
 # NEaR's goal indices
 modeling_near.boundary_mask = recording(modeling_near.boundary_mask, lambda args, out: args[0])

@@ -19,13 +19,13 @@ import lerobot_near.policies  # noqa: F401  (registers gcbc / gciql)
 from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.errors import ConfigError
 from lerobot_near.core.state_memory import StateMemory
-from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
-from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
-from lerobot_near.policies.ogbench_common.goal_relabeling import (
+from lerobot_near.policies.baselines_common.goal_relabeling import (
     GoalMix,
     GoalRelabeler,
     goal_reward_and_mask,
 )
+from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
+from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
 
 STATE_DIM, ACTION_DIM = 28, 5
 SMALL = dict(actor_hidden_dims=(64, 64), device="cpu")

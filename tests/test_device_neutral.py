@@ -19,8 +19,8 @@ Two limits of a GPU faked on a machine without one:
 * Fake tensors hold no values, so an op whose result depends on them (``.item()``, ``.tolist()``, ``nonzero``,
   a boolean-mask index) has none. Planning and acting have no such op: they run without a ``ShapeEnv``, so a
   new one fails here too (each is a host sync on a GPU). A training step reads its log scalars once: it runs
-  with a ``ShapeEnv``, which makes them symbols. near_graph looks its nodes up on the host, by design: its two
-  ``.numpy()`` copies read given values (``host_values``).
+  with a ``ShapeEnv``, which makes them symbols. near_graph looks its nodes up on the host, by design: its one
+  ``.numpy()`` copy (the grid cells of the state and the goal) reads given values (``host_values``).
 """
 
 from __future__ import annotations
@@ -170,12 +170,15 @@ def test_near_graph_plans_toward_its_subgoal_on_the_device(tiny_dataset, host_va
     costs = np.array([graph.to_goal(n)[0][start_node] for n in range(graph.num_nodes)])
     goal_node = int(np.where(np.isfinite(costs), costs, -1).argmax())
     assert graph.subgoal(start_node, goal_node, cfg.graph_reach_steps, cfg.graph_min_dwell)[0] != GOAL
-    host_values += [start.repeat(B, 0), graph.node_goals[[goal_node] * B]]  # the state's and goal's goal dims
+    # the one host copy: the grid cells of the state's and the goal's goal dims
+    host_values.append(
+        graph.cells_of(np.concatenate([start.repeat(B, 0), graph.node_goals[[goal_node] * B]]))
+    )
     with on_fake(CUDA) as to_device, torch.inference_mode():
         policy = to_device(policy)
         action = policy.select_action(_observation(CUDA))
         _assert_on(CUDA, action, policy.plan_log[0]["chosen_goal_index"])
-        # both host copies were read, and the far subgoal's values went back to the device
+        # the host copy was read, and the far subgoal's values were gathered on the device
         assert not host_values and "subgoal_node" in policy.plan_log[0]
 
 

@@ -17,8 +17,8 @@ from lerobot_near.datasets.collect import CollectConfig
 from lerobot_near.datasets.convert import ConvertConfig
 from lerobot_near.envs.config import OGBenchEnvConfig
 from lerobot_near.policies.near.configuration_near import NEaRConfig
-from lerobot_near.policies.near_graph.build import BuildGraphConfig
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+from lerobot_near.tools.build_graph import BuildGraphConfig
 from lerobot_near.tools.diagnostics import DiagnoseConfig
 from lerobot_near.tools.release import ReleaseConfig
 
@@ -43,7 +43,7 @@ def test_every_config_knob_is_in_the_readme():
     inherited = _names(PreTrainedConfig) - {"push_to_hub"}
     for config in (NEaRConfig, NEaRGraphConfig):
         # filled by the build, not set by users
-        sizes = {"graph_num_nodes", "graph_num_edges", "graph_cell_sizes"}
+        sizes = {"graph_built", "graph_cell_sizes"}
         knobs = [f.name for f in dataclasses.fields(config) if f.name not in inherited | sizes]
         missing = [k for k in knobs if f"`{k}`" not in README]
         assert not missing, f"README.md does not document {missing}"

@@ -17,10 +17,9 @@ from helpers import TINY_TRAIN_FLAGS, tiny_config
 
 from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.core.errors import CheckpointError, ConfigError
-from lerobot_near.policies.near_graph.build import BuildGraphConfig, build_graph_checkpoint
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
 from lerobot_near.policies.near_graph.graph import GOAL, GoalGraph
-from lerobot_near.policies.near_graph.modeling_near_graph import NEaRGraphPolicy
+from lerobot_near.tools.build_graph import BuildGraphConfig, build_graph_checkpoint
 
 BIN = Path(sys.executable).parent
 
@@ -123,10 +122,11 @@ def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
     cfg = policy.config
     assert cfg.type == "near_graph" and cfg.goal_dims == [19, 20, 21]  # cube-single's cube position
     assert cfg.graph_cell_sizes == [0.4, 0.4, 0.4]  # OGBench's success radius of a cube, in observation units
+    built = cfg.graph_built
     assert (
-        cfg.graph_num_nodes == len(policy.graph_node_goals) > 1
-        and cfg.graph_num_edges == len(policy.graph_edges) > 1
+        built.num_nodes == len(policy.graph_node_goals) > 1 and built.num_edges == len(policy.graph_edges) > 1
     )
+    assert built.cell_radii == cfg.graph_cell_radii and built.cell_sizes == cfg.graph_cell_sizes
     # every training frame snaps to its own cell's node
     frames = policy.memory.states[:, cfg.goal_dims].numpy()
     nodes = policy.graph.node_of(frames)
@@ -149,7 +149,7 @@ def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
     goal[:, dims] = torch.as_tensor(graph.node_goals[goal_node])
     hops = []
     for _ in range(200):
-        target, info = policy.subgoals(state, goal)
+        target, info = policy.planning_goal(state, goal)
         sub = int(info["subgoal_node"][0])
         if sub == GOAL:
             break
@@ -161,7 +161,7 @@ def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
         hops.append(sub)
         state[:, dims] = target[:, dims]  # the controller reaches its subgoal
     assert sub == GOAL and len(hops) >= 3  # several subgoals, then the goal itself is within reach
-    target, _ = policy.subgoals(state, goal)
+    target, _ = policy.planning_goal(state, goal)
     assert torch.equal(target, goal)
 
 
@@ -189,25 +189,73 @@ def test_save_load_plans_from_the_checkpoint_alone(graph_policy, tmp_path):
         assert {"node", "goal_node", "subgoal_node", "cost_to_go"} <= set(p.plan_log[0])
     assert torch.equal(actions[0], actions[1])
     assert (
-        loaded.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()
-        == policy.subgoals(state, state.flip(0))[1]["subgoal_node"].tolist()
+        loaded.planning_goal(state, state.flip(0))[1]["subgoal_node"].tolist()
+        == policy.planning_goal(state, state.flip(0))[1]["subgoal_node"].tolist()
     )
 
 
-def test_a_near_graph_config_without_its_graph_or_goal_dims_names_the_fix(tiny_dataset):
+def test_near_graph_meets_lerobots_policy_contract_from_its_defaults(tmp_path):
+    """LeRobot's own policy checks (test_policy_defaults, test_save_and_load_pretrained, test_policy), for
+    near_graph: its defaults construct with the features alone, save and load; without a graph it refuses to
+    plan, naming the build; made on an OGBench dataset it reads its graph off it, trains a step and acts."""
+    from helpers import write_dataset
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.configs.types import FeatureType
+    from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    from lerobot_near.core.constants import OBS_GOAL
+
+    ds, _ = write_dataset(tmp_path / "data", n_episodes=2, length=140, seed=1, repo_id="local/contract")
+    config_cls, policy_cls = PreTrainedConfig.get_choice_class("near_graph"), get_policy_class("near_graph")
+    cfg = config_cls()
+    assert cfg.goal_groups == ["objects"] and cfg.graph_built is None
+    features = dataset_to_policy_features(ds.meta.features)
+    cfg.output_features = {k: f for k, f in features.items() if f.type is FeatureType.ACTION}
+    cfg.input_features = {k: f for k, f in features.items() if k not in cfg.output_features}
+    bare = policy_cls(cfg)
+    bare.save_pretrained(tmp_path / "bare")
+    loaded = policy_cls.from_pretrained(tmp_path / "bare", config=cfg)
+    assert all(torch.equal(v, loaded.state_dict()[k]) for k, v in bare.state_dict().items())
+    with pytest.raises(ConfigError, match="holds no graph.*lerobot-near-graph --policy_path"):
+        loaded.select_action({"observation.state": torch.zeros(1, 28), OBS_GOAL: torch.zeros(1, 28)})
+
+    cfg = config_cls(device="cpu", push_to_hub=False)
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    assert cfg.goal_dims == [19, 20, 21] and cfg.graph_built.num_nodes == len(policy.graph_node_goals) > 1
+    pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=False))))
+    loss, _ = policy.forward(batch)
+    loss.backward()
+    assert torch.isfinite(loss) and policy.energy.parameters().__next__().grad is not None
+    policy.eval()
+    frames = ds.hf_dataset.with_format("torch")["observation.state"]
+    obs = pre({"observation.state": frames[0][None], OBS_GOAL: frames[139][None]})
+    with torch.inference_mode():
+        action = post(policy.select_action(obs))
+    assert action.shape == (1, 5) and torch.isfinite(action).all() and "subgoal_node" in policy.plan_log[0]
+
+
+def test_a_near_graph_without_goal_dims_or_object_dims_names_the_fix(tiny_dataset, tmp_path):
+    from helpers import STATE_DIM
     from lerobot.policies.factory import make_policy
 
-    cfg = _graph_config(goal_dims=[19, 20, 21], graph_cell_sizes=[0.4] * 3)
-    cfg.goal_groups = None
-    cfg.input_features, cfg.output_features = _features()
-    with pytest.raises(ConfigError, match="lerobot-near-graph --policy_path"):
-        NEaRGraphPolicy(cfg)  # no graph in the config, no dataset to read one off
     ds, _ = tiny_dataset
-    whole = NEaRGraphConfig(
-        **{k: getattr(cfg, k) for k in ("horizon", "state_stride", "dim_model", "n_heads")}
-    )
-    with pytest.raises(ConfigError, match="clamps every dim"):
+    whole = _graph_config()
+    whole.goal_groups = None
+    with pytest.raises(ConfigError, match="clamps every dim.*goal_groups='\\[objects\\]'"):
         make_policy(whole, ds_meta=ds.meta)
+    # a dataset whose state names hold no object: the default goal_groups cannot resolve
+    meta = type("Meta", (), {})()
+    meta.features = {
+        **ds.meta.features,
+        "observation.state": {
+            **ds.meta.features["observation.state"],
+            "names": [f"joint_{i}" for i in range(STATE_DIM)],
+        },
+    }
+    with pytest.raises(ConfigError, match="goal_groups=\\['objects'\\] do not fit this dataset"):
+        _graph_config().set_dataset_feature_metadata(meta.features)
 
 
 def _features():
@@ -253,7 +301,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
     assert summary["nodes"] > 1 and summary["frames"] == ds.meta.total_frames
     config = json.loads((out / "config.json").read_text())
     assert config["type"] == "near_graph" and config["graph_reach_steps"] == 40.0
-    from safetensors.torch import load_file, save_file
+    from safetensors.torch import load_file
 
     near, graph = load_file(near_checkpoint / "model.safetensors"), load_file(out / "model.safetensors")
     assert set(graph) - set(near) == {
@@ -282,20 +330,7 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
                 policy_path=str(near_checkpoint), dataset_root=str(other.root), output_dir=str(tmp_path / "y")
             )
         )
-    # a NEaR checkpoint saved before the inverse model read the step (its weights ...net.*)
-    stale = tmp_path / "stale"
-    stale.mkdir()
-    for f in near_checkpoint.iterdir():
-        (stale / f.name).write_bytes(f.read_bytes())
-    weights = load_file(stale / "model.safetensors")
-    old = {k.replace("inverse_dynamics.step_mlp.", "inverse_dynamics.net."): v for k, v in weights.items()}
-    save_file(old, stale / "model.safetensors")
-    with pytest.raises(CheckpointError, match=f"lerobot-near-upgrade --policy_path={stale} first"):
-        stale_cfg = BuildGraphConfig(
-            policy_path=str(stale), dataset_root=str(ds.root), output_dir=str(tmp_path / "z")
-        )
-        build_graph_checkpoint(stale_cfg)
-    assert not any((tmp_path / d).exists() for d in "xyz")
+    assert not any((tmp_path / d).exists() for d in "xy")
 
     # a config.json that promises a graph its weights do not hold
     broken = tmp_path / "broken"
@@ -307,41 +342,6 @@ def test_lerobot_near_graph_turns_a_near_checkpoint_into_one_lerobot_eval_loads(
 
     with pytest.raises(CheckpointError, match="graph_"):
         get_policy_class("near_graph").from_pretrained(broken)
-
-
-def test_a_graph_saved_with_its_cells_is_refused_then_upgraded_to_the_same_subgoals(
-    near_checkpoint, tiny_dataset, tmp_path
-):
-    from lerobot.policies.factory import get_policy_class
-    from safetensors.torch import load_file, save_file
-
-    from lerobot_near.tools.upgrade import upgrade_checkpoint
-
-    ds, _ = tiny_dataset
-    new, old = tmp_path / "new", tmp_path / "old"
-    build_graph_checkpoint(
-        BuildGraphConfig(policy_path=str(near_checkpoint), dataset_root=str(ds.root), output_dir=str(new))
-    )
-    policy_cls = get_policy_class("near_graph")
-    current = policy_cls.from_pretrained(new).eval()
-    # the same checkpoint as the earlier version wrote it: every node's cell stored beside its frame
-    old.mkdir()
-    for f in new.iterdir():
-        (old / f.name).write_bytes(f.read_bytes())
-    weights = load_file(old / "model.safetensors")
-    weights["graph_cells"] = torch.as_tensor(current.graph.cells)
-    save_file(weights, old / "model.safetensors")
-    with pytest.raises(CheckpointError, match=f"lerobot-near-upgrade --policy_path={old} first"):
-        policy_cls.from_pretrained(old)
-    assert upgrade_checkpoint(old) == ["graph_cells"]
-    assert upgrade_checkpoint(old) == []  # done: a rerun changes nothing
-    assert set(load_file(old / "model.safetensors")) == set(load_file(new / "model.safetensors"))
-    upgraded = policy_cls.from_pretrained(old).eval()
-    # from every node toward every other node's configuration: the same goal handed to NEaR
-    frames = torch.zeros(current.config.graph_num_nodes, current.config.state_dim)
-    frames[:, current.goal_dim_index] = torch.as_tensor(current.graph.node_goals)
-    goal = frames.flip(0)
-    assert torch.equal(upgraded.subgoals(frames, goal)[0], current.subgoals(frames, goal)[0])
 
 
 def test_the_benchmark_builds_and_evaluates_the_layer_on_a_near_run(
@@ -468,7 +468,7 @@ def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds
     saved = json.loads(
         (tmp_path / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text()
     )
-    assert saved["type"] == "near_graph" and saved["graph_num_nodes"] > 1
+    assert saved["type"] == "near_graph" and saved["graph_built"]["num_nodes"] > 1
     missing = subprocess.run(
         [str(BIN / "lerobot-near-graph"), f"--policy_path={near_checkpoint}"],
         capture_output=True,
@@ -501,3 +501,105 @@ def test_the_go_no_go_also_counts_a_subgoal_reached_within_a_cell():
     ]
     assert subgoal_reach(log, 0, 2) == (2, 0)
     assert subgoal_reach(log, 0, 2, cells) == (2, 1)  # node 2 is one cell from subgoal 1 on every dim
+
+
+def _far_goal(policy) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first frame, and a goal the data reaches from it only far beyond the reach (a real node's)."""
+    graph, dims = policy.graph, policy.config.goal_dims
+    state = policy.memory.states[:1].clone()
+    start = int(graph.node_of(state[:, dims].numpy())[0])
+    costs = np.array([graph.to_goal(n)[0][start] for n in range(graph.num_nodes)])
+    goal = state.clone()
+    goal[:, dims] = torch.as_tensor(graph.node_goals[int(np.where(np.isfinite(costs), costs, -1).argmax())])
+    return state, goal
+
+
+def test_a_chunk_between_two_actions_leaves_the_plans_log_to_the_plan(graph_policy):
+    """predict_action_chunk plans from another state without touching the episode: the next select_action
+    that replans logs its own subgoal, and one that does not replan leaves the log as it was."""
+    policy, _, _ = graph_policy
+    state, goal = _far_goal(policy)
+    elsewhere = policy.memory.states[60:61].clone()
+    expected = policy.planning_goal(state, goal)[1]
+    assert int(expected["subgoal_node"][0]) != GOAL
+    other = policy.planning_goal(elsewhere, goal)[1]
+    assert other["subgoal_node"].tolist() != expected["subgoal_node"].tolist()
+    obs = {"observation.state": state, "observation.goal": goal}
+    with torch.inference_mode():
+        for first_a_chunk in (True, False):
+            policy.reset()
+            if first_a_chunk:
+                policy.predict_action_chunk({"observation.state": elsewhere, "observation.goal": goal})
+            policy.select_action(obs)  # replans from `state`
+            policy.predict_action_chunk({"observation.state": elsewhere, "observation.goal": goal})
+            policy.select_action(obs)  # K = 2: no new plan
+            assert len(policy.plan_log) == 1
+            assert policy.plan_log[0]["subgoal_node"].tolist() == expected["subgoal_node"].tolist()
+            assert policy.plan_log[0]["node"].tolist() == expected["node"].tolist()
+
+
+def test_the_graph_index_lasts_across_episodes_and_is_made_again_after_a_load(graph_policy):
+    policy, _, _ = graph_policy
+    graph = policy.graph
+    state, goal = _far_goal(policy)
+    policy.planning_goal(state, goal)
+    cached = dict(graph._to_goal)
+    assert cached  # the goal's Dijkstra
+    policy.reset()
+    policy.reset()
+    assert policy.graph is graph and graph._to_goal.keys() >= cached.keys()
+    policy.load_state_dict(policy.state_dict())
+    assert policy.graph is not graph  # new weights: a new index over them
+    assert np.array_equal(policy.graph.cells, graph.cells)
+
+
+def test_the_plan_log_says_how_far_a_goal_snapped_and_whether_the_data_holds_a_path(graph_policy, caplog):
+    policy, _, _ = graph_policy
+    graph, dims = policy.graph, policy.goal_dim_index
+    state, goal = _far_goal(policy)
+    _, info = policy.planning_goal(state, goal)
+    assert info["snap_cells"].tolist() == [0] and info["goal_snap_cells"].tolist() == [0]
+    assert info["has_path"].tolist() == [True] and np.isfinite(info["cost_to_go"][0])
+    # a goal three cells beyond the data's highest configuration on the first goal dim
+    far = goal.clone()
+    far[0, dims[0]] = float(graph.node_goals[:, 0].max() + 3 * graph.cell[0])
+    policy._warned_goals.clear()
+    with caplog.at_level("WARNING", logger="lerobot_near.policies.near_graph.modeling_near_graph"):
+        for _ in range(3):  # every replanning call of an episode
+            _, info = policy.planning_goal(state, far)
+    assert int(info["goal_snap_cells"][0]) >= 3
+    assert len([r for r in caplog.records if "cells from every configuration" in r.message]) == 1
+    # from a configuration the data never leaves toward the goal's: no path, NEaR gets the goal as it is
+    goal_node = int(policy.planning_goal(state, goal)[1]["goal_node"][0])
+    stuck = np.flatnonzero(~np.isfinite(graph.to_goal(goal_node)[0]))
+    assert len(stuck)
+    cornered = state.clone()
+    cornered[:, dims] = torch.as_tensor(graph.node_goals[stuck[:1]])
+    target, info = policy.planning_goal(cornered, goal)
+    assert info["has_path"].tolist() == [False] and info["subgoal_node"].tolist() == [GOAL]
+    assert torch.equal(target, goal)
+
+
+def test_a_run_time_flag_for_the_built_grid_is_refused_naming_the_build(tmp_path):
+    """lerobot-eval --policy.path=<near_graph checkpoint> --policy.graph_cell_radii=2 parses the checkpoint's
+    config with the flag (LeRobot's PreTrainedConfig.from_pretrained): refused there, before any env or
+    weights; the run-time settings pass."""
+    from lerobot.configs import PreTrainedConfig
+
+    shipped = Path(__file__).parents[1] / "pretrained" / "near-graph-scene-play"
+    ok = PreTrainedConfig.from_pretrained(str(shipped), cli_overrides=["--graph_reach_steps=40"])
+    assert ok.graph_reach_steps == 40 and ok.graph_built.num_nodes > 0
+    for flag in ("--graph_cell_radii=2", "--graph_cell_sizes=[1,1,1,1,1,1,1,1,1]"):
+        with pytest.raises(ConfigError, match="cannot change it.*lerobot-near-graph --policy_path"):
+            PreTrainedConfig.from_pretrained(str(shipped), cli_overrides=[flag])
+
+
+def test_the_build_refuses_a_dataset_whose_stats_cannot_be_compared(near_checkpoint, tiny_dataset, tmp_path):
+    from lerobot_near.tools.build_graph import check_same_data
+
+    ours = {"observation.state": {"mean": torch.zeros(28), "std": torch.ones(28)}}
+    with pytest.raises(ConfigError, match="cannot tell whether .* is the dataset"):
+        check_same_data(ours, {"observation.state": {"count": [5]}}, "data", "ckpt")
+    with pytest.raises(ConfigError, match="cannot tell whether"):
+        check_same_data({"observation.state": {}}, {"observation.state": {}}, "data", "ckpt")
+    check_same_data(ours, {"observation.state": {"mean": [0.0] * 28, "std": [1.0] * 28}}, "data", "ckpt")

@@ -149,7 +149,7 @@ def test_relabelled_goals_are_distributed_as_ogbench_draws_them(fixture, mix):
     later-in-episode / other goals and the later goals' offsets match OGBench's GCDataset.sample_goals within
     sampling noise."""
     from lerobot_near.core.state_memory import StateMemory
-    from lerobot_near.policies.ogbench_common.goal_relabeling import GoalRelabeler
+    from lerobot_near.policies.baselines_common.goal_relabeling import GoalRelabeler
 
     lengths, repeats = fixture["goals/episode_lengths"], int(fixture["goals/repeats"])
     # LeRobot's episodes keep the last state, which OGBench's non-compact datasets hold as next_observations

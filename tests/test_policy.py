@@ -492,29 +492,6 @@ def test_diagnose_reports_a_bad_checkpoint_in_one_line(tmp_path, monkeypatch, ca
         )
 
 
-def test_processors_saved_under_the_old_step_names_still_load(trained, tmp_path):
-    """Checkpoints written before the shared core name their steps near_input_validator /
-    near_goal_normalizer."""
-    from lerobot.processor import PolicyProcessorPipeline
-
-    _, pre, *_ = trained
-    pre.save_pretrained(tmp_path)
-    config_path = tmp_path / "policy_preprocessor.json"
-    text = config_path.read_text()
-    assert '"goal_conditioned_input_validator"' in text and '"goal_normalizer"' in text
-    old = text.replace('"goal_conditioned_input_validator"', '"near_input_validator"')
-    old = old.replace("step_5_goal_normalizer.safetensors", "step_5_near_goal_normalizer.safetensors")
-    old = old.replace('"goal_normalizer"', '"near_goal_normalizer"')
-    config_path.write_text(old)
-    state = tmp_path / "policy_preprocessor_step_5_goal_normalizer.safetensors"
-    state.rename(tmp_path / "policy_preprocessor_step_5_near_goal_normalizer.safetensors")
-    loaded = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
-    obs = _obs()
-    expected, actual = pre(dict(obs)), loaded(dict(obs))
-    assert torch.equal(expected["observation.goal"], actual["observation.goal"])
-    assert torch.equal(expected["observation.state"], actual["observation.state"])
-
-
 def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkeypatch):
     """With warm_start_alpha, every plan after an episode's first starts from the previous one moved on by
     the K / stride tokens elapsed, and refines the goal indices around its choice (moved on too, kept in
@@ -555,35 +532,3 @@ def test_warm_started_replanning_moves_the_previous_plan_on(tiny_dataset, monkey
     with torch.inference_mode():
         policy.select_action(obs)
     assert calls[-1][-2] is None
-
-
-def test_lerobot_near_upgrade_makes_a_checkpoint_with_the_retired_fields_load(trained, tmp_path):
-    """Checkpoints saved before the measured-worse variants were removed list their fields (off): LeRobot
-    refuses them; the upgrade drops them from config.json and train_config.json, and refuses a checkpoint that
-    turned one on, naming the revision that runs it, without writing anything."""
-    import json
-
-    from lerobot.configs import PreTrainedConfig
-
-    from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
-    from lerobot_near.tools.upgrade import upgrade_checkpoint
-
-    policy = trained[0]
-    policy.save_pretrained(tmp_path)
-    config = json.loads((tmp_path / "config.json").read_text())
-    (tmp_path / "config.json").write_text(json.dumps({**config, **RETIRED_FIELDS}))
-    (tmp_path / "train_config.json").write_text(
-        json.dumps({"policy": {**config, **RETIRED_FIELDS}, "steps": 3})
-    )
-    with pytest.raises(Exception, match="not valid for NEaRConfig"):
-        PreTrainedConfig.from_pretrained(str(tmp_path))
-    assert sorted(upgrade_checkpoint(tmp_path)) == sorted(RETIRED_FIELDS)
-    loaded = PreTrainedConfig.from_pretrained(str(tmp_path))
-    assert loaded.horizon == policy.config.horizon
-    assert not set(RETIRED_FIELDS) & set(json.loads((tmp_path / "train_config.json").read_text())["policy"])
-    assert upgrade_checkpoint(tmp_path) == []  # idempotent
-    on = {**config, **RETIRED_FIELDS, "coarse_stride": 40}
-    (tmp_path / "config.json").write_text(json.dumps(on))
-    with pytest.raises(ConfigError, match="near-variants-measured"):
-        upgrade_checkpoint(tmp_path)
-    assert json.loads((tmp_path / "config.json").read_text()) == on  # left as it was

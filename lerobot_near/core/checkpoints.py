@@ -16,9 +16,6 @@ from lerobot_near.core.errors import CheckpointError
 class StrictWeightsLoading:
     """Mixin for a ``PreTrainedPolicy``: overrides the hook ``from_pretrained`` loads weights through."""
 
-    # Parts of the weight names an earlier version saved that ``lerobot-near-upgrade`` converts.
-    upgradable_keys: tuple[str, ...] = ()
-
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         from lerobot.utils.device_utils import resolve_safetensors_device
@@ -36,7 +33,6 @@ class StrictWeightsLoading:
             raise CheckpointError(
                 f"{model_file} does not fit the {cls.name} policy its config.json describes: {e}"
             ) from e
-        cls.raise_if_saved_by_earlier_version(model_file, unexpected)
         if missing or unexpected:
             raise CheckpointError(
                 f"{model_file} does not hold the weights of the {cls.name} policy its config.json describes "
@@ -45,18 +41,6 @@ class StrictWeightsLoading:
                 "whole."
             )
         return model
-
-    @classmethod
-    def raise_if_saved_by_earlier_version(cls, model_file: str | Path, keys) -> None:
-        """A CheckpointError naming ``lerobot-near-upgrade`` if ``keys`` (the file's weight names, or those a
-        load found unexpected) hold names an earlier version saved."""
-        old = [k for k in keys if any(part in k for part in cls.upgradable_keys)]
-        if old:
-            raise CheckpointError(
-                f"{model_file} was saved by an earlier version of the {cls.name} policy (weights "
-                f"{_some(old, 2)}); convert it in place with: lerobot-near-upgrade "
-                f"--policy_path={Path(model_file).parent} first"
-            )
 
 
 def _some(keys, n: int = 6) -> str:

@@ -139,19 +139,6 @@ class GoalNormalizerProcessorStep(NormalizerProcessorStep):
     """Normalizes ``observation.goal`` with the state statistics (saved under the goal key)."""
 
 
-# The names checkpoints saved before the shared core existed refer to; they load as the same steps.
-@ProcessorStepRegistry.register(name="near_input_validator")
-@dataclass
-class LegacyNEaRInputValidatorStep(GoalConditionedInputValidatorStep):
-    pass
-
-
-@ProcessorStepRegistry.register(name="near_goal_normalizer")
-@dataclass
-class LegacyNEaRGoalNormalizerStep(GoalNormalizerProcessorStep):
-    pass
-
-
 def goal_stats(stats: dict[str, dict[str, Any]] | None) -> dict[str, dict[str, Any]] | None:
     return {OBS_GOAL: stats[OBS_STATE]} if stats and OBS_STATE in stats else None
 

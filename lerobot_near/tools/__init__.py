@@ -1,1 +1,2 @@
-"""Commands over checkpoints (diagnose, held-out errors, release, upgrade); policies never import them."""
+"""Commands over checkpoints (diagnose, held-out errors, release, the far-goal graph's build); policies
+never import them."""

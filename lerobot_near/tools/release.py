@@ -358,8 +358,8 @@ def model_card(
         lines += [
             "",
             f"Far-goal layer (`near_graph`): a graph over the training data's goal-space configurations "
-            f"({config.graph_num_nodes} nodes, {config.graph_num_edges} edges, cells of "
-            f"{config.graph_cell_radii:g} success radii), kept in model.safetensors, so no dataset is "
+            f"({config.graph_built.num_nodes} nodes, {config.graph_built.num_edges} edges, cells of "
+            f"{config.graph_built.cell_radii:g} success radii), kept in model.safetensors, so no dataset is "
             "needed. Before each replanning call NEaR is handed the last configuration on the data's"
             f" shortest path to the goal within {config.graph_reach_steps:g} env steps that the data"
             f" rests in ({config.graph_min_dwell:g}+ frames a visit); NEaR itself plans unchanged.",

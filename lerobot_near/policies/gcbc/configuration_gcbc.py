@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 from lerobot.configs import PreTrainedConfig
 
-from lerobot_near.policies.ogbench_common.config_common import GoalConditionedBaselineConfig
+from lerobot_near.policies.baselines_common.config_common import GoalConditionedBaselineConfig
 
 
 @PreTrainedConfig.register_subclass("gcbc")

@@ -14,9 +14,9 @@ from torch import Tensor
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.host_logs import host_logs
 from lerobot_near.core.rank_random import with_rank_draws
+from lerobot_near.policies.baselines_common.networks import GaussianActor, gaussian_log_prob
+from lerobot_near.policies.baselines_common.policy_common import GoalConditionedActorMixin
 from lerobot_near.policies.gcbc.configuration_gcbc import GCBCConfig
-from lerobot_near.policies.ogbench_common.networks import GaussianActor, gaussian_log_prob
-from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
 
 
 class GCBCPolicy(StrictWeightsLoading, GoalConditionedActorMixin, PreTrainedPolicy):

@@ -42,8 +42,8 @@ from dataclasses import dataclass
 from lerobot.configs import PreTrainedConfig
 
 from lerobot_near.core.errors import ConfigError
-from lerobot_near.policies.ogbench_common.config_common import GoalConditionedBaselineConfig
-from lerobot_near.policies.ogbench_common.goal_relabeling import GoalMix
+from lerobot_near.policies.baselines_common.config_common import GoalConditionedBaselineConfig
+from lerobot_near.policies.baselines_common.goal_relabeling import GoalMix
 
 ACTOR_LOSSES = ("ddpgbc", "awr")
 

@@ -17,10 +17,10 @@ from torch.func import functional_call
 from lerobot_near.core.checkpoints import StrictWeightsLoading
 from lerobot_near.core.host_logs import host_logs
 from lerobot_near.core.rank_random import with_rank_draws
+from lerobot_near.policies.baselines_common.goal_relabeling import goal_reward_and_mask
+from lerobot_near.policies.baselines_common.networks import GaussianActor, GCValue, gaussian_log_prob
+from lerobot_near.policies.baselines_common.policy_common import GoalConditionedActorMixin
 from lerobot_near.policies.gciql.configuration_gciql import GCIQLConfig
-from lerobot_near.policies.ogbench_common.goal_relabeling import goal_reward_and_mask
-from lerobot_near.policies.ogbench_common.networks import GaussianActor, GCValue, gaussian_log_prob
-from lerobot_near.policies.ogbench_common.policy_common import GoalConditionedActorMixin
 
 NUM_CRITICS = 2  # OGBench's ensemble size: the min of two critics curbs over-estimation
 AWR_MAX_WEIGHT = 100.0  # OGBench clips exp(alpha * advantage) here

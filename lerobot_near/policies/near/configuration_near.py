@@ -40,25 +40,6 @@ from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
 from lerobot_near.policies.near.energy import ENERGY_GRADS
 
 ENERGY_HEADS = ("ae", "scalar")
-# Fields of the variants removed after they measured worse (the git tag near-variants-measured has them),
-# with the value that meant "off": lerobot-near-upgrade drops them from a checkpoint saved with them (LeRobot
-# refuses unknown fields), and names the revision that runs one trained with a variant on.
-RETIRED_FIELDS = {
-    "future_offsets": None,
-    "coarse_stride": None,
-    "coarse_batch_fraction": 0.5,
-    "waypoint_index": 2,
-    "waypoint_goal_prob": 0.25,
-    "far_goal_prob": 0.0,
-    "far_goal_max_offset": 400,
-    "object_subgoals": False,
-    "subgoal_prob": 0.5,
-    "subgoal_commit": False,
-    "subgoal_dims": None,
-    "subgoal_radii": None,
-    "subgoal_state_scale": None,
-}
-RETIRED_SWITCHES = ("future_offsets", "coarse_stride", "far_goal_prob", "object_subgoals")
 
 
 @PreTrainedConfig.register_subclass("near")
@@ -346,17 +327,3 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
                     f"[0, {self.state_dim}) (this policy's states have {self.state_dim} dims: does the "
                     "config belong to another env?)."
                 )
-
-
-def drop_retired_fields(config: dict) -> tuple[dict, list[str]]:
-    """A saved NEaR config (config.json's dict) without RETIRED_FIELDS, and the names dropped; a ConfigError
-    that names the revision to use when one of those variants is on."""
-    used = [k for k in RETIRED_SWITCHES if config.get(k) not in (None, 0, False, RETIRED_FIELDS[k])]
-    if used:
-        raise ConfigError(
-            f"this config turns on {used}, a NEaR variant removed after it measured worse; evaluate or "
-            "resume it with the revision tagged near-variants-measured (git checkout "
-            "near-variants-measured)."
-        )
-    dropped = [k for k in config if k in RETIRED_FIELDS]
-    return {k: v for k, v in config.items() if k not in RETIRED_FIELDS}, dropped

@@ -5,10 +5,10 @@ ahead, and between two replanning calls the agent is 1..stride steps short of it
 remaining gap j lets one model act from every step on the *current* state, so control stays closed-loop.
 
 The model reads the step to its target, ``target - state``, where Eq. 7 reads the target itself: the same
-information (an input layer fed (s, t) is exactly one fed (s, t - s), see ``from_target_input_layer``), but
-the step is what the action follows. Where the state lies far outside the data (puzzle's wrist above
-2 rad), a model fed the target answered with the wrong-sign action; fed the step, it did not
-(benchmarks/reports/cpu-1h/far_goal.md, section 5).
+information (an input layer fed (s, t) is exactly one fed (s, t - s), since W_s s + W_t t =
+(W_s + W_t) s + W_t (t - s)), but the step is what the action follows. Where the state lies far outside
+the data (puzzle's wrist above 2 rad), a model fed the target answered with the wrong-sign action; fed the
+step, it did not (benchmarks/reports/cpu-1h/far_goal.md, section 5).
 """
 
 from __future__ import annotations
@@ -25,18 +25,9 @@ class InverseDynamics(nn.Module):
             layers += [nn.Linear(width, h), nn.LayerNorm(h), nn.GELU()]
             width = h
         layers.append(nn.Linear(width, action_dim))
-        # Named ``step_mlp`` (it was ``net`` when the model read the target) so that a checkpoint saved before
-        # the change fails to load instead of acting on the wrong input: lerobot-near-upgrade converts it.
         self.step_mlp = nn.Sequential(*layers)
 
     def forward(self, state: Tensor, target: Tensor, gap_fraction: Tensor) -> Tensor:
         """state, target (B, D); gap_fraction (B,) = j / stride in (0, 1] -> action (B, A)."""
         gap = gap_fraction.reshape(-1, 1).to(state.dtype)
         return self.step_mlp(torch.cat([state, target - state, gap], dim=-1))
-
-
-def from_target_input_layer(weight: Tensor, state_dim: int) -> Tensor:
-    """The input layer's weight for (s, t - s, j) that computes what ``weight`` computed on (s, t, j):
-    W_s s + W_t t = (W_s + W_t) s + W_t (t - s), so W_s' = W_s + W_t and the rest stay."""
-    w_state, w_target, w_gap = weight.split([state_dim, state_dim, weight.shape[1] - 2 * state_dim], dim=1)
-    return torch.cat([w_state + w_target, w_target, w_gap], dim=1)

@@ -38,7 +38,6 @@ logger = logging.getLogger(__name__)
 class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
     config_class = NEaRConfig
     name = "near"
-    upgradable_keys = ("inverse_dynamics.net.",)  # the target-input inverse model (inverse_dynamics.py)
 
     def __init__(self, config: NEaRConfig, dataset_meta=None, dataset_stats=None, **kwargs):
         super().__init__(config)
@@ -297,6 +296,12 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             )
         return state, goal
 
+    def planning_goal(self, state: Tensor, goal: Tensor) -> tuple[Tensor, dict]:
+        """The goal a plan is made toward, from the current state and the episode's goal (both (B, D),
+        normalized), and what to log about the choice in ``plan_log``. NEaR clamps the episode's goal (Eq. 9);
+        a far-goal layer above NEaR overrides this one method to hand it a nearer one."""
+        return goal, {}
+
     def _prefix(self) -> Tensor:
         """The P prefix tokens from the state history, the oldest repeated until it is long enough."""
         history = list(self._history)
@@ -374,7 +379,8 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
             self.reset()  # a new batch size means new episodes
         self._history.append(state)
         if self._plan is None or self._steps_since_plan >= self.config.n_action_steps:
-            self._plan = self._make_plan(goal, previous=self._plan)
+            target, info = self.planning_goal(state, goal)
+            self._plan = self._make_plan(target, previous=self._plan)
             self._steps_since_plan = 0
             self.plan_log.append(
                 {
@@ -383,6 +389,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
                     "energies": self._plan.energies,
                     "goal_indices": self._plan.goal_indices,
                     "chosen_goal_index": self._plan.chosen_goal_index,
+                    **info,
                 }
             )
         action = self._act(state, self._plan, self._steps_since_plan)
@@ -398,7 +405,7 @@ class NEaRPolicy(StrictWeightsLoading, PreTrainedPolicy):
         self._history = deque([state], maxlen=1)
         try:
             with bf16_if_autocast(state.device.type):
-                plan_ = self._make_plan(goal)
+                plan_ = self._make_plan(self.planning_goal(state, goal)[0])
                 actions = [self._act(state, plan_, i) for i in range(self.config.n_action_steps)]
         finally:
             self._history = saved

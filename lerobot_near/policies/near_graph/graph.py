@@ -9,6 +9,9 @@ every node's cost-to-go and its next hop; the subgoal is the last node on that p
 the current one. Nothing is learnt: the graph is read off the data once, and what it needs at run time is six
 arrays (``GoalGraph.tensors``), kept in the checkpoint next to NEaR's weights; each node's cell is not among
 them, since it is its own frame's cell.
+
+A ``GoalGraph`` is made once per loaded checkpoint: its cell index (a dict for the cells the data holds, a
+k-d tree for the nearest node to any other) and its Dijkstra results (one per goal node) last across episodes.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 TENSORS = ("node_goals", "dwell", "edges", "steps", "cell", "origin")
 GOAL = -1  # subgoal() result: the episode's goal itself is within reach (or nothing better is known)
@@ -50,6 +54,7 @@ class GoalGraph:
             (self.steps.astype(np.float64), (self.edges[:, 1], self.edges[:, 0])), shape=(n, n)
         )
         self._to_goal: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._tree: cKDTree | None = None  # built on the first lookup outside every node's cell
 
     @property
     def num_nodes(self) -> int:
@@ -117,16 +122,31 @@ class GoalGraph:
         cells = quantise(arrays["node_goals"], arrays["cell"], arrays["origin"]).astype(np.int32)
         return cls(cells, **arrays)
 
+    def cells_of(self, goal_values: np.ndarray) -> np.ndarray:
+        """(B, G) goal-dim values -> (B, G) their grid cells."""
+        return quantise(np.asarray(goal_values, dtype=np.float32), self.cell, self.origin)
+
+    def lookup(self, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, G) grid cells -> (B,) their node and (B,) the snap, in cells (L1): 0 where the cell is a
+        node's, else the distance to the nearest node (the lowest node index among equally near ones)."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, self.cells.shape[1])
+        nodes = np.array([self._index.get(tuple(c), -1) for c in cells.tolist()], dtype=np.int64)
+        snap = np.zeros(len(cells), dtype=np.int64)
+        miss = np.flatnonzero(nodes < 0)
+        if len(miss):
+            if self._tree is None:
+                self._tree = cKDTree(self.cells, balanced_tree=False)
+            nearest, _ = self._tree.query(cells[miss], k=1, p=1)
+            for i, d in zip(miss, nearest, strict=True):
+                ties = self._tree.query_ball_point(cells[i], r=d + 0.5, p=1)
+                ties = np.asarray(ties, dtype=np.int64)
+                dist = np.abs(self.cells[ties] - cells[i]).sum(1)
+                nodes[i], snap[i] = ties[dist == dist.min()].min(), dist.min()
+        return nodes, snap
+
     def node_of(self, goal_values: np.ndarray) -> np.ndarray:
         """(B, G) goal-dim values -> (B,) their node: their cell's node, else the nearest node (in cells)."""
-        keys = quantise(np.asarray(goal_values, dtype=np.float32), self.cell, self.origin)
-        out = np.empty(len(keys), dtype=np.int64)
-        for i, key in enumerate(keys.tolist()):
-            j = self._index.get(tuple(key))
-            if j is None:
-                j = int(np.abs(self.cells - np.asarray(key)).sum(1).argmin())
-            out[i] = j
-        return out
+        return self.lookup(self.cells_of(goal_values))[0]
 
     def to_goal(self, goal_node: int) -> tuple[np.ndarray, np.ndarray]:
         """(N,) steps from every node to ``goal_node`` (inf: no path in the data) and (N,) the next node on

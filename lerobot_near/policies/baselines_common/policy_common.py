@@ -15,7 +15,7 @@ from torch import Tensor
 from lerobot_near.core.constants import OBS_GOAL
 from lerobot_near.core.host_logs import host_logs
 from lerobot_near.core.precision import bf16_if_autocast
-from lerobot_near.policies.ogbench_common.goal_relabeling import TrainingGoals
+from lerobot_near.policies.baselines_common.goal_relabeling import TrainingGoals
 
 
 class GoalConditionedActorMixin:

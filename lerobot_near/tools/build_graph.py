@@ -18,12 +18,14 @@ from pathlib import Path
 
 import torch
 from lerobot.utils.constants import OBS_STATE
-from safetensors import safe_open
 
 from lerobot_near.core.atomic import atomic_outputs
 from lerobot_near.core.checkpoints import save_beside_processors
 from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
+from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+
+_DEFAULTS = NEaRGraphConfig()
 
 
 @dataclass
@@ -35,11 +37,13 @@ class BuildGraphConfig:
     dataset_repo_id: str | None = None
     # The near_graph checkpoint folder to write.
     output_dir: str | None = None
-    # The layer's settings (NEaRGraphConfig): grid cell in success radii, subgoal reach in env steps, the
-    # frames a subgoal's configuration is rested in per visit.
-    graph_cell_radii: float = 1.0
-    graph_reach_steps: float = 60.0
-    graph_min_dwell: float = 8.0
+    # The layer's settings, NEaRGraphConfig's defaults unless given. The grid, fixed in the graph: the cell in
+    # success radii, or each goal dim's cell in observation units (graph_cell_sizes). The reach and dwell that
+    # choose a subgoal, which lerobot-eval --policy.<name> may change later.
+    graph_cell_radii: float = _DEFAULTS.graph_cell_radii
+    graph_cell_sizes: list[float] | None = None
+    graph_reach_steps: float = _DEFAULTS.graph_reach_steps
+    graph_min_dwell: float = _DEFAULTS.graph_min_dwell
     # Replace an existing output folder (only a near_graph checkpoint this tool wrote).
     overwrite: bool = False
 
@@ -73,17 +77,23 @@ def checkpoint_state_stats(policy_path: str, config) -> dict:
 
 
 def check_same_data(checkpoint_stats: dict, dataset_stats: dict, dataset_root: str, policy_path: str) -> None:
-    """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer."""
+    """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer (at
+    least one of them must be there on both sides to tell)."""
     ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
-    for key in ("mean", "std"):
-        if key in ours and key in theirs:
-            a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
-            if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
-                raise ConfigError(
-                    f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} "
-                    "differs from the checkpoint's normalizer): give the training dataset's folder as "
-                    "--dataset_root."
-                )
+    compared = [key for key in ("mean", "std", "min", "max") if key in ours and key in theirs]
+    if not compared:
+        raise ConfigError(
+            f"cannot tell whether {dataset_root} is the dataset {policy_path} was trained on: its "
+            f"meta/stats.json has no state statistics the checkpoint's normalizer has ({sorted(ours)}). Give "
+            "the training dataset's folder as --dataset_root, with the stats LeRobot wrote for it."
+        )
+    for key in compared:
+        a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
+        if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
+            raise ConfigError(
+                f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs "
+                "from the checkpoint's normalizer): give the training dataset's folder as --dataset_root."
+            )
 
 
 def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
@@ -92,7 +102,6 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     from safetensors.torch import load_model
 
     from lerobot_near.policies.near.configuration_near import NEaRConfig
-    from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
     from lerobot_near.policies.near_graph.modeling_near_graph import NEaRGraphPolicy
 
     src, dest = Path(cfg.policy_path), Path(cfg.output_dir)
@@ -101,20 +110,16 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
             f"{src} is no checkpoint folder (config.json and model.safetensors): pass the trained NEaR run's "
             "…/checkpoints/last/pretrained_model folder (download a hub checkpoint first)."
         )
-    from lerobot_near.policies.near.configuration_near import RETIRED_FIELDS
-    from lerobot_near.policies.near.modeling_near import NEaRPolicy
-
-    if retired := sorted(set(json.loads((src / "config.json").read_text())) & set(RETIRED_FIELDS)):
-        raise CheckpointError(
-            f"{src} was saved by an earlier version (its config lists {retired[:3]}...): run "
-            f"lerobot-near-upgrade --policy_path={src} first."
-        )
-    with safe_open(src / "model.safetensors", "pt") as weights:  # before the graph's build, not after it
-        NEaRPolicy.raise_if_saved_by_earlier_version(src / "model.safetensors", weights.keys())
     near_cfg = PreTrainedConfig.from_pretrained(cfg.policy_path)
     if type(near_cfg) is not NEaRConfig:
         raise CheckpointError(
             f"{cfg.policy_path} is a {near_cfg.type!r} checkpoint; lerobot-near-graph takes a 'near' one."
+        )
+    if near_cfg.goal_dims is None:
+        raise CheckpointError(
+            f"{cfg.policy_path} clamps every state dim at the goal, and near_graph's graph lies over the "
+            "goal's object dims: train NEaR with --policy.goal_groups='[objects]' (every shipped config "
+            "does), then build the graph on that checkpoint."
         )
     root = Path(cfg.dataset_root)
     if not (root / "meta" / "info.json").is_file():
@@ -128,6 +133,7 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
     graph_cfg = NEaRGraphConfig(
         **values,
         graph_cell_radii=cfg.graph_cell_radii,
+        graph_cell_sizes=cfg.graph_cell_sizes,
         graph_reach_steps=cfg.graph_reach_steps,
         graph_min_dwell=cfg.graph_min_dwell,
     )
@@ -147,8 +153,8 @@ def build_graph_checkpoint(cfg: BuildGraphConfig) -> dict:
         save_beside_processors(policy, src, tmp)
     summary = {
         "output_dir": str(dest),
-        "nodes": graph_cfg.graph_num_nodes,
-        "edges": graph_cfg.graph_num_edges,
+        "nodes": graph_cfg.graph_built.num_nodes,
+        "edges": graph_cfg.graph_built.num_edges,
         "frames": int(meta.total_frames),
         "build_s": round(build_s, 2),
         "model_bytes": (dest / "model.safetensors").stat().st_size,

@@ -14,7 +14,7 @@ from lerobot.optim import AdamConfig
 
 from lerobot_near.core.errors import ConfigError
 from lerobot_near.core.memory_fed_config import MemoryFedPolicyConfig
-from lerobot_near.policies.ogbench_common.goal_relabeling import GoalMix
+from lerobot_near.policies.baselines_common.goal_relabeling import GoalMix
 
 
 @dataclass
