@@ -162,7 +162,7 @@ class CalibratedRun:
         shutil.rmtree(probe_dir)
         return wall, started
 
-    def _step_rate_check(self, attempts: list[dict], log_freq: int):
+    def _step_rate_check(self, attempts: list[dict], log_freq: int, clock=time.time):
         """The watch of a wall-clock budget's training attempt: at each of its checkpoints but the last, the
         steady s/step from LeRobot's own log lines (this attempt's, from its first line's timestamp on, so
         start-up and warm-up stay out) projects the run's total training time. Within tolerance of the budget
@@ -175,7 +175,7 @@ class CalibratedRun:
         that rate, and the stage resumes from the checkpoint with it (LeRobot rebuilds the learning-rate
         schedule for the new ``--steps``, so it still ends at the last step). The calibration's probes ran
         beside whatever the other core was doing then, and a neighbour's load can change within the run: this
-        measures the run itself.
+        measures the run itself. ``clock`` is the wall clock the budget is spent on (tests pass their own).
         """
         attempt, budget = attempts[-1], self.budget.train_seconds
         spent = sum(a["end"] - a["start"] for a in attempts[:-1])
@@ -223,7 +223,7 @@ class CalibratedRun:
             tolerance = STEP_RATE_TOLERANCE if first_check else STEP_RATE_RECHECK_TOLERANCE
             if abs(projected / budget - 1) <= tolerance:
                 return None
-            left = budget - spent - (time.time() - attempt["start"]) - startup
+            left = budget - spent - (clock() - attempt["start"]) - startup
             if projected > budget and left < rate:
                 # over budget, and a restart's start-up would use up what is left: a resume could only overrun
                 record["stopped_at"] = checkpoint

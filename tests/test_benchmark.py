@@ -844,6 +844,15 @@ def _kill_when(proc, ready, timeout=600):
     proc.wait()
 
 
+TINY_RUN_FLAGS = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
+
+
+def _tiny_run(root, run_dir: Path, env: dict, checkpoints: int = 2, train_seconds: float = 0.0) -> stages.Run:
+    args = RunOptions(budget_name="smoke", threads=1, train_args=TINY_RUN_FLAGS)
+    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=checkpoints, train_seconds=train_seconds)
+    return stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, env)
+
+
 @pytest.mark.slow
 def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path, tiny_dataset):
     """Killed after its first checkpoint, the stage resumes with LeRobot's --resume=true and ends at the
@@ -852,19 +861,15 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    steps = 600
+    steps = 200
     run_dir = tmp_path / "run"
     last = run_dir / "train" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     proc = _train_in_a_child(ds.root, run_dir, steps, env)
-    _kill_when(proc, last.exists)
+    _kill_when(proc, last.exists)  # 100 steps before the run's end: far more than the 50 ms poll
     first_saved = max(common.checkpoints(run_dir / "train"))
     assert first_saved < steps and not (run_dir / "train.json").exists()
 
-    tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
-    args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
-    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
-    run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), run_dir, args, env)
-    record = run.train(steps)
+    record = _tiny_run(ds.root, run_dir, env).train(steps)
     assert record["resumed"] == 1 and record["attempts"][1]["resumed_from"] == first_saved
     assert sorted(common.checkpoints(run_dir / "train")) == [first_saved, steps]
     assert record["log"][-1]["step"] == steps and record["wall_s"] > 0
@@ -872,68 +877,136 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     # the resumed run carried on the first one's EMA, to the last step
     assert int(policy.ema_updates) == steps
 
-    # killed before its first checkpoint: nothing to resume, so the stage starts over in a clean folder
+    # killed before its first checkpoint: what such a run leaves (its log, an attempt never ended, a train
+    # folder without a checkpoint), so the stage starts over in a clean folder
     fresh = tmp_path / "fresh"
-    proc = _train_in_a_child(ds.root, fresh, steps, env)
-    _kill_when(proc, lambda: (fresh / "train.log").exists() and "step:" in (fresh / "train.log").read_text())
-    assert common.checkpoints(fresh / "train") == {}
-    run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), fresh, args, env)
-    record = run.train(steps)
+    (fresh / "train" / "checkpoints").mkdir(parents=True)
+    (fresh / "train" / "stray.txt").write_text("half a run")
+    (fresh / "train.log").write_text("step:2 ...\n")
+    attempt = {"start": time.time(), "log": str(fresh / "train.log"), "resumed_from": 0, "steps": steps}
+    (fresh / "train_attempts.json").write_text(json.dumps([{**attempt, "end": None}]))
+    record = _tiny_run(ds.root, fresh, env).train(steps)
     assert record["resumed"] == 0 and sorted(common.checkpoints(fresh / "train")) == [steps // 2, steps]
+    assert not (fresh / "train" / "stray.txt").exists()
+
+
+def _lerobot_line(t0: float, at: float, step: int) -> str:
+    stamp = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t0 + at))
+    rest = "smpl:1 ep:1 epch:0.1 loss:1.0 grdn:1.0 lr:1e-3 updt_s:0.1 data_s:0.0"
+    return f"INFO {stamp} ot_train.py:641 step:{step} {rest}"
+
+
+def _checkpointed(train_dir: Path, step: int, warmup: int = 0) -> None:
+    """A checkpoint folder as lerobot-train leaves one, ``last`` pointing at it."""
+    folder = train_dir / "checkpoints" / f"{step:06d}"
+    (folder / "training_state").mkdir(parents=True, exist_ok=True)
+    (folder / "pretrained_model").mkdir(exist_ok=True)
+    (folder / "pretrained_model" / "config.json").write_text(
+        json.dumps({"train_refine_warmup_steps": warmup})
+    )
+    last = train_dir / "checkpoints" / "last"
+    if last.is_symlink():
+        last.unlink()
+    last.symlink_to(folder.name)
+
+
+def _step_rate_watch(tmp_path, steps: int, budget_s: float, startup_s: float, now: float, spent: float = 0.0):
+    """The step-rate check of an attempt of ``steps`` steps under a ``budget_s`` budget, on a log whose lines
+    come every 10 steps at 1 s/step after ``startup_s`` seconds, with a checkpoint at step 30 and the clock at
+    ``now`` seconds after the attempt's start."""
+    t0 = time.time() // 10 * 10
+    run_dir = tmp_path / f"run_{steps}_{budget_s}_{startup_s}_{now}_{spent}"
+    log = run_dir / "train.log"
+    run_dir.mkdir()
+    log.write_text("\n".join(_lerobot_line(t0, startup_s + s, s) for s in (10, 20, 30)) + "\n")
+    _checkpointed(run_dir / "train", 30)
+    run = _tiny_run("unused", run_dir, {}, train_seconds=budget_s)
+    earlier = (
+        [{"start": t0 - 1000, "end": t0 - 1000 + spent, "resumed_from": 0, "steps": steps}] if spent else []
+    )
+    attempts = [*earlier, {"start": t0, "log": str(log), "resumed_from": 0, "steps": steps, "end": None}]
+    return run._step_rate_check(attempts, log_freq=10, clock=lambda: t0 + now), attempts
+
+
+def test_the_step_rate_check_corrects_a_run_that_would_overrun_its_budget(tmp_path):
+    """1 s/step from the log, 200 steps planned against a 60 s budget: at the checkpoint (step 30, 31 s in)
+    it asks for the steps the 29 s left hold, and the stage resumes from there with them."""
+    check, attempts = _step_rate_watch(tmp_path, steps=200, budget_s=60.0, startup_s=0.0, now=31.0)
+    assert check() == 30 + 29
+    record = attempts[-1]["step_rate_checks"][-1]
+    assert record["s_per_step"] == pytest.approx(1.0) and record["projected_s"] == pytest.approx(200.0)
+    assert record["corrected_steps"] == 59 and record["startup_s"] == pytest.approx(0.0)
+    assert check() is None  # that checkpoint is done: the next check waits for a new one
+
+
+def test_the_step_rate_check_leaves_a_run_within_tolerance_and_ends_one_with_no_time_left(tmp_path):
+    check, attempts = _step_rate_watch(tmp_path, steps=60, budget_s=60.0, startup_s=0.0, now=31.0)
+    assert check() is None and "corrected_steps" not in attempts[-1]["step_rate_checks"][-1]  # 60 s: on time
+    # over budget, and 0.5 s left when a step takes 1 s: the run ends at this checkpoint, unannealed
+    check, attempts = _step_rate_watch(tmp_path, steps=200, budget_s=60.0, startup_s=0.0, now=59.5)
+    assert check() == 30 and attempts[-1]["step_rate_checks"][-1]["stopped_at"] == 30
+    # an earlier attempt spent 20 of the 60 s: at 31 s into this one only 9 s are left
+    check, _ = _step_rate_watch(tmp_path, steps=200, budget_s=60.0, startup_s=0.0, now=31.0, spent=20.0)
+    assert check() == 30 + 9
+
+
+def test_the_step_rate_check_lets_a_run_short_by_less_than_a_restart_go_on(tmp_path):
+    """A 10 s start-up, 48 steps planned: 58 s projected against 60 (3 % short). A resume would pay the
+    start-up again and end on time with fewer steps (39) than the run already has: it goes on."""
+    check, attempts = _step_rate_watch(tmp_path, steps=48, budget_s=60.0, startup_s=10.0, now=41.0)
+    assert check() is None
+    record = attempts[-1]["step_rate_checks"][-1]
+    assert record["startup_s"] == pytest.approx(10.0) and record["restart_steps"] == 39
+    # the same run planned for 40 steps is 15 % short: it resumes with the steps its time holds
+    check, _ = _step_rate_watch(tmp_path, steps=40, budget_s=60.0, startup_s=10.0, now=31.0)
+    assert check() == 30 + 19
+
+
+def test_the_step_rate_check_waits_out_the_refinement_warm_up(tmp_path):
+    check, attempts = _step_rate_watch(tmp_path, steps=200, budget_s=60.0, startup_s=0.0, now=31.0)
+    _checkpointed(Path(attempts[-1]["log"]).parent / "train", 30, warmup=50)
+    assert check() is None
+    assert attempts[-1]["step_rate_checks"][-1] == {"at_step": 30, "skipped": "T = 1 warm-up until step 50"}
 
 
 @pytest.mark.slow
-def test_a_wall_clock_run_corrects_its_step_count_from_its_own_steady_rate(tmp_path, tiny_dataset):
-    """Calibrated to far more steps than its budget holds, the stage measures the run's rate at its first
-    checkpoint, resumes from it with the count that fills the budget (and again at a later checkpoint if the
-    rate drifts), and the learning rate still ends at the last step."""
+def test_a_corrected_step_count_resumes_the_run_and_its_schedule_still_ends_at_the_last_step(
+    tmp_path, tiny_dataset, monkeypatch
+):
+    """When the step-rate watch (tested above on its own) asks for another step count at a checkpoint, the
+    stage stops lerobot-train, resumes it from that checkpoint with the new count, and the learning rate
+    still anneals to its end at the last step; when it answers with the checkpoint itself, the run ends
+    there. The watch is scripted here, so nothing hangs on this machine's speed."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    tiny = (
-        "--policy.horizon=4",
-        "--policy.state_stride=2",
-        "--policy.n_action_steps=2",
-        "--policy.dim_model=16",
-        "--policy.n_layers=1",
-        "--policy.n_heads=2",
-    )
-    args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
-    # 6 checkpoints: the first comes early enough to leave room for the resumed run's start-up (~10 s here)
-    budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=6, train_seconds=60.0)
-    run = stages.Run("near", "play", 0, budget, ("local/near_tiny", ds.root), tmp_path / "run", args, env)
-    # this machine's rate now, from a probe as the calibration takes it; the smoke budget's short probe
-    # reads up to ~1.6x slower than the steady rate (its start-up weighs more): ask for 3x what it says fits
-    probe = run.calibrate()
-    too_many = 3 * int(budget.train_seconds / probe["s_per_step"])  # the smoke budget caps probe["steps"]
-    record = run.train(too_many)
-    attempts = record["attempts"]
-    check = attempts[0]["step_rate_checks"][-1]
-    # left alone, the run would have overrun its budget
-    assert check["projected_s"] > 1.25 * budget.train_seconds
-    assert attempts[1]["steps"] == check["corrected_steps"] < too_many
-    assert attempts[1]["resumed_from"] == check["at_step"] and record["resumed"] == len(attempts) - 1 >= 1
-    # every later correction resumed from the checkpoint it was made at, and the last count is the run's
-    for before, after in zip(attempts[1:], attempts[2:], strict=False):
-        assert after["resumed_from"] == before["step_rate_checks"][-1]["at_step"]
-        assert after["steps"] == before["step_rate_checks"][-1]["corrected_steps"]
-    # a run over budget at a checkpoint with no time left after a restart's start-up ends there, unannealed
-    stops = [c["stopped_at"] for a in attempts for c in a.get("step_rate_checks", []) if "stopped_at" in c]
-    assert record["steps"] == (stops[-1] if stops else attempts[-1]["steps"])
-    assert 0.7 * budget.train_seconds < record["wall_s"] < 1.35 * budget.train_seconds, record["attempts"]
-    assert max(common.checkpoints(run.run_dir / "train")) == record["steps"]
-    assert record["log"][-1]["step"] <= record["steps"]
-    # one log line per step count, no repeats
-    assert all(a["step"] < b["step"] for a, b in zip(record["log"], record["log"][1:], strict=False))
-    state = run.last_checkpoint.parent / "training_state"
-    scheduler = json.loads((state / "scheduler_state.json").read_text())
-    assert scheduler["last_epoch"] == record["steps"]
-    if not stops:
-        assert scheduler["_last_lr"][0] == pytest.approx(
-            NEaRPolicy.config_class().scheduler_decay_lr, rel=1e-3
+    # checkpoints every 1000 steps of 4000: the watch, polled every 2 s, sees the first (and stops the run)
+    # long before a second is saved
+    for name, answer in (("corrected", 1100), ("stopped", 1000)):
+        run = _tiny_run(ds.root, tmp_path / name, env, checkpoints=4, train_seconds=3600.0)
+
+        def scripted(attempts, log_freq, run=run, answer=answer):
+            def check():
+                saved = common.checkpoints(run.run_dir / "train")
+                return answer if len(attempts) == 1 and 1000 in saved else None
+
+            return check
+
+        monkeypatch.setattr(run, "_step_rate_check", scripted)
+        record = run.train(4000)
+        state = json.loads(
+            (run.last_checkpoint.parent / "training_state" / "scheduler_state.json").read_text()
         )
-    assert int(NEaRPolicy.from_pretrained(run.last_checkpoint).ema_updates) == record["steps"]
+        policy = NEaRPolicy.from_pretrained(run.last_checkpoint)
+        assert record["steps"] == state["last_epoch"] == int(policy.ema_updates) == answer
+        assert max(common.checkpoints(run.run_dir / "train")) == answer
+        if name == "corrected":
+            assert record["resumed"] == 1 and record["attempts"][1]["resumed_from"] == 1000
+            assert record["attempts"][1]["steps"] == 1100 and record["log"][-1]["step"] == 1100
+            assert state["_last_lr"][0] == pytest.approx(policy.config.scheduler_decay_lr, rel=1e-3)
+        else:
+            assert record["resumed"] == 0 and len(record["attempts"]) == 1
 
 
 def test_the_inference_sweep_evaluates_on_the_env_a_checkpoint_was_trained_for(tmp_path):

@@ -156,7 +156,7 @@ def test_push_uploads_the_release_folder_as_it_is(checkpoint, tmp_path, monkeypa
 @pytest.fixture(scope="module")
 def graph_checkpoint(tiny_dataset, tmp_path_factory):
     """A tiny NEaR trained on the cube's dims, with the far-goal graph lerobot-near-graph puts above it."""
-    from lerobot_near.policies.near_graph.build import BuildGraphConfig, build_graph_checkpoint
+    from lerobot_near.tools.build_graph import BuildGraphConfig, build_graph_checkpoint
 
     ds, _ = tiny_dataset
     policy, pre, post = make_tiny_policy(ds, goal_groups=["objects"])
@@ -197,7 +197,10 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
 
     loaded = get_policy_class("near_graph").from_pretrained(dest)
     source = get_policy_class("near_graph").from_pretrained(graph_checkpoint)
-    assert torch.equal(loaded.graph_node_goals, source.graph_node_goals) and loaded.config.graph_num_nodes > 1
+    assert (
+        torch.equal(loaded.graph_node_goals, source.graph_node_goals)
+        and loaded.config.graph_built.num_nodes > 1
+    )
     assert not any(k.startswith("ema") for k in loaded.state_dict())
     observations = release.golden_observations()
     assert torch.allclose(
@@ -206,7 +209,7 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
         atol=1e-6,
     )
     card = (dest / "README.md").read_text()
-    assert "with its far-goal graph" in card and f"({config['graph_num_nodes']} nodes" in card
+    assert "with its far-goal graph" in card and f"({config['graph_built']['num_nodes']} nodes" in card
     assert "| 100 | 100 | 100 | 100 | 100 | **99.6** |" in card  # the layer's evaluation, not NEaR's
     from huggingface_hub import ModelCard
 
@@ -224,14 +227,14 @@ def _refused_before_writing(cfg, tmp_path, match: str) -> None:
 
 
 def test_the_card_states_the_planning_speed_that_benchmarks_speed_measured(graph_checkpoint, tmp_path):
-    from benchmarks import speed
+    from benchmarks import planning_speed
 
     # the checkpoint's own planning, from its env's five task starts, with an inference override
-    policy, observations = speed.load_for_planning(
+    policy, observations = planning_speed.load_for_planning(
         str(graph_checkpoint), {"candidate_goal_indices": [3, 5]}, "cpu"
     )
     assert policy.name == "near_graph" and len(observations) == 5
-    timing = speed.time_planning(policy, 9, 1, "cpu", observations=observations)
+    timing = planning_speed.time_planning(policy, 9, 1, "cpu", observations=observations)
     assert timing["candidates"] == 2 * policy.config.samples_per_candidate and timing["plan_ms_per_call"] > 0
     planning = {
         **timing,
