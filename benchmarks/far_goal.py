@@ -27,42 +27,56 @@ import numpy as np
 import torch
 
 
-def graph_spearman(
-    policy, pre_stats: dict, val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0
-) -> dict:
+def held_out_pairs(val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0):
+    """The held-out dataset's frames (its StateMemory) and ``pairs`` (start, end) frame pairs of one episode,
+    end 1..``max_gap`` steps after start: the true steps-to-go a far-goal distance is measured against."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.utils.constants import OBS_STATE
-    from scipy.stats import spearmanr
 
-    from lerobot_near.core.processor import feature_normalizer
     from lerobot_near.core.state_memory import StateMemory
 
-    cfg = policy.config
     memory = StateMemory.from_dataset_meta(
         LeRobotDatasetMetadata(repo_id=f"local/{Path(val_root).name}", root=val_root)
     )
-    normalize = feature_normalizer(
-        pre_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor
-    )
-    values = normalize(memory.states)[:, cfg.goal_dims].numpy()
-    nodes = policy.graph.node_of(values)
     rng = np.random.default_rng(seed)
-    start = rng.integers(0, len(values), pairs)
+    start = rng.integers(0, len(memory.states), pairs)
     gap = rng.integers(1, max_gap + 1, pairs)
     end = np.minimum(start + gap, memory.episode_end.numpy()[start] - 1)
     keep = end > start
-    start, end = start[keep], end[keep]
-    cost = np.array(
-        [policy.graph.to_goal(int(nodes[b]))[0][nodes[a]] for a, b in zip(start, end, strict=True)]
-    )
+    return memory, start[keep], end[keep]
+
+
+def distance_quality(cost: np.ndarray, steps: np.ndarray, max_gap: int) -> dict:
+    """Spearman of a cost-to-go against the true steps (over the pairs it has a finite cost for)."""
+    from scipy.stats import spearmanr
+
     finite = np.isfinite(cost)
-    rho = spearmanr(cost[finite], end[finite] - start[finite]).statistic if finite.sum() > 2 else float("nan")
+    rho = spearmanr(cost[finite], steps[finite]).statistic if finite.sum() > 2 else float("nan")
     return {
         "pairs": int(len(cost)),
         "no_path": float(1 - finite.mean()),
         "spearman": float(rho),
         "max_gap": max_gap,
     }
+
+
+def graph_spearman(
+    policy, pre_stats: dict, val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0
+) -> dict:
+    from lerobot.utils.constants import OBS_STATE
+
+    from lerobot_near.core.processor import feature_normalizer
+
+    cfg = policy.config
+    memory, start, end = held_out_pairs(val_root, pairs, max_gap, seed)
+    normalize = feature_normalizer(
+        pre_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor
+    )
+    values = normalize(memory.states)[:, cfg.goal_dims].numpy()
+    nodes = policy.graph.node_of(values)
+    cost = np.array(
+        [policy.graph.to_goal(int(nodes[b]))[0][nodes[a]] for a, b in zip(start, end, strict=True)]
+    )
+    return distance_quality(cost, end - start, max_gap)
 
 
 def graph_from_dataset(root: str, cell_radii: float = 1.0):

@@ -38,30 +38,34 @@ def test_shipped_checkpoint_gives_the_stored_actions(name):
     assert sum(f.stat().st_size for f in folder.iterdir()) < 5 * 2**20
 
 
+HUB_LOADED = [*RELEASES[:2], "near-graph-puzzle-3x3-play"]  # NEaR, and with its graph
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [*RELEASES[:2], "near-graph-puzzle-3x3-play"])  # NEaR, and with its graph
-def test_shipped_checkpoint_loads_by_hub_id_offline(name, tmp_path):
+def test_shipped_checkpoints_load_by_hub_id_offline(tmp_path):
     """What `--policy.path=<org>/<name>` resolves to once uploaded: huggingface_hub's cache layout
-    (snapshots/<commit>/ and refs/main), read with no network."""
-    repo = tmp_path / "hf_cache" / f"models--lerobot-near--{name}"
+    (snapshots/<commit>/ and refs/main), read with no network, in one fresh process for all of them."""
     commit = "0123456789abcdef0123456789abcdef01234567"
-    shutil.copytree(ROOT / "pretrained" / name, repo / "snapshots" / commit)
-    (repo / "refs").mkdir()
-    (repo / "refs" / "main").write_text(commit)
+    for name in HUB_LOADED:
+        repo = tmp_path / "hf_cache" / f"models--lerobot-near--{name}"
+        shutil.copytree(ROOT / "pretrained" / name, repo / "snapshots" / commit)
+        (repo / "refs").mkdir()
+        (repo / "refs" / "main").write_text(commit)
     code = (
         "import json, sys\nfrom lerobot_near.tools.release import actions_at\n"
-        f"fixture = json.load(open({str(GOLDEN / f'{name}.json')!r}))\n"
-        "print(json.dumps(actions_at(sys.argv[1], fixture['observations'], seed=fixture['seed'])))"
+        f"golden = {str(GOLDEN)!r}\nout = {{}}\n"
+        "for name in sys.argv[1:]:\n"
+        "    fixture = json.load(open(f'{golden}/{name}.json'))\n"
+        "    out[name] = actions_at(f'lerobot-near/{name}', fixture['observations'], seed=fixture['seed'])\n"
+        "print(json.dumps(out))"
     )
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_HUB_CACHE": str(tmp_path / "hf_cache")}
     out = subprocess.run(
-        [sys.executable, "-c", code, f"lerobot-near/{name}"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
+        [sys.executable, "-c", code, *HUB_LOADED], capture_output=True, text=True, env=env, timeout=600
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    from_hub = torch.tensor(json.loads(out.stdout.strip().splitlines()[-1]))
-    expected = torch.tensor(json.loads((GOLDEN / f"{name}.json").read_text())["actions"])
-    assert torch.allclose(from_hub, expected, atol=1e-4)
+    from_hub = json.loads(out.stdout.strip().splitlines()[-1])
+    assert sorted(from_hub) == sorted(HUB_LOADED)
+    for name in HUB_LOADED:
+        expected = torch.tensor(json.loads((GOLDEN / f"{name}.json").read_text())["actions"])
+        assert torch.allclose(torch.tensor(from_hub[name]), expected, atol=1e-4), name
