@@ -28,6 +28,9 @@ class TrainedRun(CalibratedRun):
     """The train stage of a ``stages.Run`` (its method, dataset, seed, budget, data, run_dir, options, env),
     with the calibration and the step-rate watch it trains under."""
 
+    # How often the step-rate watch looks at a running attempt (seconds; tests look more often).
+    watch_poll_s = 2.0
+
     def train_command(self, steps: int, train_dir: Path, log_freq: int, save_freq: int) -> list[str]:
         repo_id, root = self.data
         cfg = ROOT / "configs" / f"{config_name(self.method, self.dataset)}.json"
@@ -106,7 +109,7 @@ class TrainedRun(CalibratedRun):
             )
             write_text_atomic(attempts_path, json.dumps(attempts))
             watch = self._step_rate_check(attempts, log_freq) if self.budget.train_seconds else None
-            corrected = run(cmd, log, self.env, watch)
+            corrected = run(cmd, log, self.env, watch, self.watch_poll_s)
             attempts[-1]["end"] = time.time()
             write_text_atomic(attempts_path, json.dumps(attempts))
             if corrected is None:

@@ -799,13 +799,15 @@ _TRAIN_IN_A_CHILD = """
 import json, sys
 from dataclasses import replace
 from pathlib import Path
-from benchmarks import run_benchmark, stages
+from benchmarks import common, run_benchmark, stages
 from benchmarks.options import RunOptions
 root, run_dir, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
 tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
 args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
 budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
-run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, {})
+# one torch thread, as the stage's own runs get it (an empty env let torch take every core: 30x slower)
+env = common.subprocess_env(1)
+run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, env)
 print(json.dumps(run.train(steps)))
 """
 
@@ -856,7 +858,7 @@ def _tiny_run(root, run_dir: Path, env: dict, checkpoints: int = 2, train_second
 @pytest.mark.slow
 def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path, tiny_dataset):
     """Killed after its first checkpoint, the stage resumes with LeRobot's --resume=true and ends at the
-    planned step count with a checkpoint that loads; killed before any checkpoint, it starts over cleanly."""
+    planned step count with a checkpoint that loads (killed before any: the next test's second run)."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
@@ -876,18 +878,6 @@ def test_an_interrupted_training_stage_resumes_from_its_last_checkpoint(tmp_path
     policy = NEaRPolicy.from_pretrained(run_dir / "train" / "checkpoints" / "last" / "pretrained_model")
     # the resumed run carried on the first one's EMA, to the last step
     assert int(policy.ema_updates) == steps
-
-    # killed before its first checkpoint: what such a run leaves (its log, an attempt never ended, a train
-    # folder without a checkpoint), so the stage starts over in a clean folder
-    fresh = tmp_path / "fresh"
-    (fresh / "train" / "checkpoints").mkdir(parents=True)
-    (fresh / "train" / "stray.txt").write_text("half a run")
-    (fresh / "train.log").write_text("step:2 ...\n")
-    attempt = {"start": time.time(), "log": str(fresh / "train.log"), "resumed_from": 0, "steps": 4}
-    (fresh / "train_attempts.json").write_text(json.dumps([{**attempt, "end": None}]))
-    record = _tiny_run(ds.root, fresh, env).train(4)
-    assert record["resumed"] == 0 and sorted(common.checkpoints(fresh / "train")) == [2, 4]
-    assert not (fresh / "train" / "stray.txt").exists()
 
 
 def _lerobot_line(t0: float, at: float, step: int) -> str:
@@ -976,25 +966,31 @@ def test_a_corrected_step_count_resumes_the_run_and_its_schedule_still_ends_at_t
     """When the step-rate watch (tested above on its own) asks for another step count at a checkpoint, the
     stage stops lerobot-train, resumes it from that checkpoint with the new count, and the learning rate
     still anneals to its end at the last step; when it answers with the checkpoint itself, the run ends
-    there. The watch is scripted here, so nothing hangs on this machine's speed."""
+    there. The watch is scripted here, so nothing hangs on this machine's speed. The second run starts where
+    a run killed before its first checkpoint left its folder: it starts over in a clean one."""
     from lerobot_near.policies.near.modeling_near import NEaRPolicy
 
     ds, _ = tiny_dataset
     env = common.subprocess_env(1)
-    # checkpoints every 1000 steps of 4000: the watch, polled every 2 s, sees the first (and stops the run)
-    # long before a second is saved
-    for name, answer in (("corrected", 1100), ("stopped", 1000)):
+    stale = tmp_path / "stopped"
+    (stale / "train" / "checkpoints").mkdir(parents=True)
+    (stale / "train" / "stray.txt").write_text("half a run")
+    attempt = {"start": time.time(), "log": str(stale / "train.log"), "resumed_from": 0, "steps": 400}
+    (stale / "train_attempts.json").write_text(json.dumps([{**attempt, "end": None}]))
+    # checkpoints every 100 steps of 400; the watch looks every 50 ms: it stops the run long before the next
+    for name, answer in (("corrected", 110), ("stopped", 100)):
         run = _tiny_run(ds.root, tmp_path / name, env, checkpoints=4, train_seconds=3600.0)
+        run.watch_poll_s = 0.05
 
         def scripted(attempts, log_freq, run=run, answer=answer):
-            def check():
-                saved = common.checkpoints(run.run_dir / "train")
-                return answer if len(attempts) == 1 and 1000 in saved else None
+            def check():  # once LeRobot has saved checkpoint 100 whole (its `last` link is set after)
+                last = run.run_dir / "train" / "checkpoints" / "last"
+                return answer if len(attempts) == 1 and last.resolve().name == "000100" else None
 
             return check
 
         monkeypatch.setattr(run, "_step_rate_check", scripted)
-        record = run.train(4000)
+        record = run.train(400)
         state = json.loads(
             (run.last_checkpoint.parent / "training_state" / "scheduler_state.json").read_text()
         )
@@ -1002,11 +998,12 @@ def test_a_corrected_step_count_resumes_the_run_and_its_schedule_still_ends_at_t
         assert record["steps"] == state["last_epoch"] == int(policy.ema_updates) == answer
         assert max(common.checkpoints(run.run_dir / "train")) == answer
         if name == "corrected":
-            assert record["resumed"] == 1 and record["attempts"][1]["resumed_from"] == 1000
-            assert record["attempts"][1]["steps"] == 1100
+            assert record["resumed"] == 1 and record["attempts"][1]["resumed_from"] == 100
+            assert record["attempts"][1]["steps"] == 110
             assert state["_last_lr"][0] == pytest.approx(policy.config.scheduler_decay_lr, rel=1e-3)
-        else:
+        else:  # the stale attempt and the stray file are gone: one attempt, from scratch
             assert record["resumed"] == 0 and len(record["attempts"]) == 1
+            assert not (stale / "train" / "stray.txt").exists()
 
 
 def test_the_inference_sweep_evaluates_on_the_env_a_checkpoint_was_trained_for(tmp_path):
