@@ -103,3 +103,10 @@ def test_the_readme_is_for_users_and_runs_the_ci_test_command():
     assert not re.search(r"\bissue \d+|\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}\b", README)
     command = ".venv/bin/python -m pytest -q tests"
     assert command in README and command in (ROOT / ".ci" / "run").read_text()
+
+
+def test_every_benchmarks_module_stays_readable_in_one_sitting():
+    modules = sorted((ROOT / "benchmarks").glob("*.py"))
+    assert len(modules) >= 15  # the scan found them
+    long = {m.name: n for m in modules if (n := len(m.read_text().splitlines())) > 300}
+    assert not long, f"benchmarks modules over 300 lines: {long}"
