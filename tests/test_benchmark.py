@@ -696,7 +696,7 @@ def test_a_run_the_step_rate_check_ends_at_a_checkpoint_is_not_resumed(tmp_path,
     run = stages.Run("near", "play", 0, budget, ("x", tmp_path), tmp_path / "run", args, {})
     commands = []
 
-    def fake_run(cmd, log, env=None, watch=None):
+    def fake_run(cmd, log, env=None, watch=None, poll_s=2.0):
         commands.append(cmd)
         log.write_text(LINE + "\n")
         ckpt = run.run_dir / "train" / "checkpoints" / "000040"
