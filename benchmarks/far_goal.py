@@ -163,10 +163,7 @@ def main(argv: list[str] | None = None) -> dict:
         }
         if args.val_root:
             result["distance"] = graph_spearman(policy, stats, args.val_root)
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(result, indent=1))
-        print(json.dumps(result))
-        return result
+        return _written(result, args.out)
     policy = get_policy_class("near_graph").from_pretrained(args.policy_path).eval()
     for item in filter(None, args.policy_overrides.split(",")):
         key, value = item.split("=", 1)
@@ -189,6 +186,8 @@ def main(argv: list[str] | None = None) -> dict:
             policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root
         )
         print("distance", result["distance"], flush=True)
+    if args.n_episodes == 0:  # the distance alone
+        return _written(result, args.out)
 
     plan_s, choose_s = [], []
     make_plan, choose = policy._make_plan, policy.planning_goal
@@ -250,8 +249,12 @@ def main(argv: list[str] | None = None) -> dict:
         subgoal_ms_per_call=1000 * float(np.mean(choose_s)) if choose_s else None,
         batch_size=args.batch_size,
     )
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
+    return _written(result, args.out)
+
+
+def _written(result: dict, out: str) -> dict:
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(result, indent=1))
     print(json.dumps({k: v for k, v in result.items() if k != "per_task"}))
     return result
 
