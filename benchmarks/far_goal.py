@@ -11,7 +11,7 @@
    one held-out episode (and the share of such pairs it has no path for).
 2. Rollouts on OGBench's five tasks through LeRobot's own ``rollout`` (lerobot-eval's): success, and how often
    NEaR reaches the subgoal it is handed (a subgoal counts as reached when a later call starts in its node),
-   and the planning time per replanning call, the subgoal choice included; also the graph's cost-to-go from
+   NEaR's planning time per replanning call and, apart, the subgoal choice's; also the graph's cost-to-go from
    each episode's start, and how many starts are handed a subgoal at all (none: the layer passes the goal on).
 """
 
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> dict:
         }
         if args.val_root:
             result["distance"] = graph_spearman(policy, stats, args.val_root)
-        return _written(result, args.out)
+        return write_result(result, args.out)
     policy = get_policy_class("near_graph").from_pretrained(args.policy_path).eval()
     for item in filter(None, args.policy_overrides.split(",")):
         key, value = item.split("=", 1)
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> dict:
         )
         print("distance", result["distance"], flush=True)
     if args.n_episodes == 0:  # the distance alone
-        return _written(result, args.out)
+        return write_result(result, args.out)
 
     plan_s, choose_s = [], []
     make_plan, choose = policy._make_plan, policy.planning_goal
@@ -249,10 +249,11 @@ def main(argv: list[str] | None = None) -> dict:
         subgoal_ms_per_call=1000 * float(np.mean(choose_s)) if choose_s else None,
         batch_size=args.batch_size,
     )
-    return _written(result, args.out)
+    return write_result(result, args.out)
 
 
-def _written(result: dict, out: str) -> dict:
+def write_result(result: dict, out: str) -> dict:
+    """``result`` as JSON at ``out`` (folders made), and on stdout without its per-task rows."""
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     Path(out).write_text(json.dumps(result, indent=1))
     print(json.dumps({k: v for k, v in result.items() if k != "per_task"}))

@@ -13,31 +13,32 @@ pairs (``far_goal.held_out_pairs``) measure the grid graph's cost-to-go (``bench
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from benchmarks.far_goal import distance_quality, held_out_pairs
+from benchmarks.far_goal import distance_quality, held_out_pairs, write_result
+
+GAP_BUCKETS = ((0, 25), (25, 50), (50, 100), (100, 200), (200, 300), (300, 500))
 
 
 def value_steps(value: np.ndarray, discount: float) -> np.ndarray:
     """V(s, g) -> the steps-to-go it implies under the -1-a-step reward (inf where V is below its floor)."""
-    inside = np.clip(1.0 + (1.0 - discount) * value, 1e-12, None)
-    steps = np.log(inside) / np.log(discount)
-    return np.where(1.0 + (1.0 - discount) * value > 0, np.maximum(steps, 0.0), np.inf)
+    gamma_d = 1.0 + (1.0 - discount) * value  # gamma^d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        steps = np.log(gamma_d) / np.log(discount)
+    return np.where(gamma_d > 0, np.maximum(steps, 0.0), np.inf)
 
 
 @torch.no_grad()
-def value_cost_to_go(policy, normalize, states: torch.Tensor, start, end, batch: int = 4096) -> np.ndarray:
-    """-V(s_start, s_end) for each pair, in the policy's normalized units (the goal is the full end state)."""
+def pair_values(policy, normalize, states: torch.Tensor, start, end, batch: int = 4096) -> np.ndarray:
+    """V(s_start, s_end) for each pair, in the policy's normalized units (the goal is the full end state)."""
     x = normalize(states)
     out = []
     for i in range(0, len(start), batch):
         a, b = torch.as_tensor(start[i : i + batch]), torch.as_tensor(end[i : i + batch])
         out.append(policy.value(x[a], x[b]).float().numpy())
-    return -np.concatenate(out)
+    return np.concatenate(out)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--val_root", required=True, help="the held-out LeRobotDataset (…-val)")
     p.add_argument("--pairs", type=int, default=2000)
     p.add_argument("--max_gap", type=int, default=500)
-    p.add_argument("--out", default=None)
+    p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
     from lerobot.utils.constants import OBS_STATE
@@ -64,29 +65,22 @@ def main(argv: list[str] | None = None) -> dict:
     stats = checkpoint_state_stats(args.policy_path, cfg)
     normalize = feature_normalizer(stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
     memory, start, end = held_out_pairs(args.val_root, args.pairs, args.max_gap)
-    cost = value_cost_to_go(policy, normalize, memory.states, start, end)
-    steps = value_steps(-cost, cfg.discount)
-    gaps = end - start
+    value = pair_values(policy, normalize, memory.states, start, end)
+    steps, gaps = value_steps(value, cfg.discount), end - start
+    implied = {}  # the implied steps against the true ones, by gap bucket: [median implied, pairs]
+    for lo, hi in GAP_BUCKETS:
+        bucket = (gaps > lo) & (gaps <= hi)
+        if bucket.any():
+            implied[f"{lo}-{hi}"] = [float(np.median(steps[bucket])), int(bucket.sum())]
+    near = gaps <= 200
     result = {
         "policy_path": args.policy_path,
         "val_root": args.val_root,
-        "distance": distance_quality(cost, gaps, args.max_gap),
-        "distance_within_200": distance_quality(cost[gaps <= 200], gaps[gaps <= 200], 200),
-        # the implied steps against the true ones, by gap bucket: (median implied, pairs)
-        "implied_steps_by_gap": {
-            f"{lo}-{hi}": [
-                float(np.median(steps[(gaps > lo) & (gaps <= hi)])),
-                int(((gaps > lo) & (gaps <= hi)).sum()),
-            ]
-            for lo, hi in ((0, 25), (25, 50), (50, 100), (100, 200), (200, 300), (300, 500))
-            if ((gaps > lo) & (gaps <= hi)).any()
-        },
+        "distance": distance_quality(-value, gaps, args.max_gap),
+        "distance_within_200": distance_quality(-value[near], gaps[near], 200),
+        "implied_steps_by_gap": implied,
     }
-    print(json.dumps(result, indent=1))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(result, indent=1))
-    return result
+    return write_result(result, args.out)
 
 
 if __name__ == "__main__":

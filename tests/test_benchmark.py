@@ -795,20 +795,16 @@ def test_a_run_saves_exactly_the_budgets_checkpoints_the_last_at_the_final_step(
     assert len(saved) == 4 and max(saved) == steps
 
 
+# the stage of _tiny_run in a process of its own, with one torch thread as the stage's own runs get (an empty
+# env let torch take every core: 30x slower beside a busy one)
 _TRAIN_IN_A_CHILD = """
 import json, sys
-from dataclasses import replace
 from pathlib import Path
-from benchmarks import common, run_benchmark, stages
-from benchmarks.options import RunOptions
+sys.path.insert(0, "tests")
+from benchmarks import common
+from test_benchmark import _tiny_run
 root, run_dir, steps = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
-tiny = ("--policy.horizon=4", "--policy.state_stride=2", "--policy.n_action_steps=2")
-args = RunOptions(budget_name="smoke", threads=1, train_args=tiny)
-budget = replace(run_benchmark.BUDGETS["smoke"], checkpoints=2)
-# one torch thread, as the stage's own runs get it (an empty env let torch take every core: 30x slower)
-env = common.subprocess_env(1)
-run = stages.Run("near", "play", 0, budget, ("local/near_tiny", Path(root)), run_dir, args, env)
-print(json.dumps(run.train(steps)))
+print(json.dumps(_tiny_run(root, run_dir, common.subprocess_env(1)).train(steps)))
 """
 
 

@@ -134,19 +134,25 @@ def test_lerobot_builds_the_graph_from_the_training_dataset(graph_policy):
     assert np.array_equal(policy.graph.cells[nodes], cells)
 
 
+def _far_goal(policy) -> tuple[torch.Tensor, torch.Tensor, int, float]:
+    """The first frame, a goal the data reaches from it only far beyond the reach (the farthest node it
+    reaches, a real frame's objects), that node and its cost-to-go from the first frame."""
+    graph, dims = policy.graph, policy.config.goal_dims
+    state = policy.memory.states[:1].clone()
+    start = int(graph.node_of(state[:, dims].numpy())[0])
+    costs = np.array([graph.to_goal(n)[0][start] for n in range(graph.num_nodes)])
+    goal_node = int(np.where(np.isfinite(costs), costs, -1).argmax())
+    goal = state.clone()
+    goal[:, dims] = torch.as_tensor(graph.node_goals[goal_node])
+    return state, goal, goal_node, float(costs[goal_node])
+
+
 def test_a_subgoal_chain_reaches_a_goal_that_no_window_holds(graph_policy):
     """A controller that reaches whatever the layer hands it within the reach gets to a goal far beyond it."""
     policy, _, _ = graph_policy
     graph, dims, reach = policy.graph, policy.config.goal_dims, policy.config.graph_reach_steps
-    start_frame = 0
-    # the farthest node the data can reach from the first frame's node (a goal many windows away)
-    start_node = int(graph.node_of(policy.memory.states[start_frame : start_frame + 1, dims].numpy())[0])
-    costs = np.array([graph.to_goal(n)[0][start_node] for n in range(graph.num_nodes)])
-    goal_node = int(np.where(np.isfinite(costs), costs, -1).argmax())
-    assert costs[goal_node] > 3 * reach
-    state = policy.memory.states[start_frame : start_frame + 1].clone()
-    goal = state.clone()
-    goal[:, dims] = torch.as_tensor(graph.node_goals[goal_node])
+    state, goal, goal_node, cost = _far_goal(policy)  # a goal many windows away
+    assert cost > 3 * reach
     hops = []
     for _ in range(200):
         target, info = policy.planning_goal(state, goal)
@@ -227,7 +233,7 @@ def test_near_graph_meets_lerobots_policy_contract_from_its_defaults(tmp_path):
     batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=False))))
     loss, _ = policy.forward(batch)
     loss.backward()
-    assert torch.isfinite(loss) and policy.energy.parameters().__next__().grad is not None
+    assert torch.isfinite(loss) and next(policy.energy.parameters()).grad is not None
     policy.eval()
     frames = ds.hf_dataset.with_format("torch")["observation.state"]
     obs = pre({"observation.state": frames[0][None], OBS_GOAL: frames[139][None]})
@@ -503,22 +509,11 @@ def test_the_go_no_go_also_counts_a_subgoal_reached_within_a_cell():
     assert subgoal_reach(log, 0, 2, cells) == (2, 1)  # node 2 is one cell from subgoal 1 on every dim
 
 
-def _far_goal(policy) -> tuple[torch.Tensor, torch.Tensor]:
-    """The first frame, and a goal the data reaches from it only far beyond the reach (a real node's)."""
-    graph, dims = policy.graph, policy.config.goal_dims
-    state = policy.memory.states[:1].clone()
-    start = int(graph.node_of(state[:, dims].numpy())[0])
-    costs = np.array([graph.to_goal(n)[0][start] for n in range(graph.num_nodes)])
-    goal = state.clone()
-    goal[:, dims] = torch.as_tensor(graph.node_goals[int(np.where(np.isfinite(costs), costs, -1).argmax())])
-    return state, goal
-
-
 def test_a_chunk_between_two_actions_leaves_the_plans_log_to_the_plan(graph_policy):
     """predict_action_chunk plans from another state without touching the episode: the next select_action
     that replans logs its own subgoal, and one that does not replan leaves the log as it was."""
     policy, _, _ = graph_policy
-    state, goal = _far_goal(policy)
+    state, goal, _, _ = _far_goal(policy)
     elsewhere = policy.memory.states[60:61].clone()
     expected = policy.planning_goal(state, goal)[1]
     assert int(expected["subgoal_node"][0]) != GOAL
@@ -541,7 +536,7 @@ def test_a_chunk_between_two_actions_leaves_the_plans_log_to_the_plan(graph_poli
 def test_the_graph_index_lasts_across_episodes_and_is_made_again_after_a_load(graph_policy):
     policy, _, _ = graph_policy
     graph = policy.graph
-    state, goal = _far_goal(policy)
+    state, goal, _, _ = _far_goal(policy)
     policy.planning_goal(state, goal)
     cached = dict(graph._to_goal)
     assert cached  # the goal's Dijkstra
@@ -556,7 +551,7 @@ def test_the_graph_index_lasts_across_episodes_and_is_made_again_after_a_load(gr
 def test_the_plan_log_says_how_far_a_goal_snapped_and_whether_the_data_holds_a_path(graph_policy, caplog):
     policy, _, _ = graph_policy
     graph, dims = policy.graph, policy.goal_dim_index
-    state, goal = _far_goal(policy)
+    state, goal, _, _ = _far_goal(policy)
     _, info = policy.planning_goal(state, goal)
     assert info["snap_cells"].tolist() == [0] and info["goal_snap_cells"].tolist() == [0]
     assert info["has_path"].tolist() == [True] and np.isfinite(info["cost_to_go"][0])

@@ -25,8 +25,6 @@ from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
 
-_DEFAULTS = NEaRGraphConfig()
-
 
 @dataclass
 class BuildGraphConfig:
@@ -40,10 +38,10 @@ class BuildGraphConfig:
     # The layer's settings, NEaRGraphConfig's defaults unless given. The grid, fixed in the graph: the cell in
     # success radii, or each goal dim's cell in observation units (graph_cell_sizes). The reach and dwell that
     # choose a subgoal, which lerobot-eval --policy.<name> may change later.
-    graph_cell_radii: float = _DEFAULTS.graph_cell_radii
+    graph_cell_radii: float = NEaRGraphConfig.graph_cell_radii
     graph_cell_sizes: list[float] | None = None
-    graph_reach_steps: float = _DEFAULTS.graph_reach_steps
-    graph_min_dwell: float = _DEFAULTS.graph_min_dwell
+    graph_reach_steps: float = NEaRGraphConfig.graph_reach_steps
+    graph_min_dwell: float = NEaRGraphConfig.graph_min_dwell
     # Replace an existing output folder (only a near_graph checkpoint this tool wrote).
     overwrite: bool = False
 

@@ -136,12 +136,11 @@ class GoalGraph:
         if len(miss):
             if self._tree is None:
                 self._tree = cKDTree(self.cells, balanced_tree=False)
-            nearest, _ = self._tree.query(cells[miss], k=1, p=1)
-            for i, d in zip(miss, nearest, strict=True):
-                ties = self._tree.query_ball_point(cells[i], r=d + 0.5, p=1)
-                ties = np.asarray(ties, dtype=np.int64)
-                dist = np.abs(self.cells[ties] - cells[i]).sum(1)
-                nodes[i], snap[i] = ties[dist == dist.min()].min(), dist.min()
+            nearest, _ = self._tree.query(cells[miss], p=1)
+            # L1 distances between cells are integers: the ball half a cell wider holds exactly the nearest
+            ties = self._tree.query_ball_point(cells[miss], r=nearest + 0.5, p=1)
+            nodes[miss] = [min(t) for t in ties]
+            snap[miss] = np.rint(nearest)
         return nodes, snap
 
     def node_of(self, goal_values: np.ndarray) -> np.ndarray:

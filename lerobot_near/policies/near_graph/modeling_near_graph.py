@@ -57,12 +57,9 @@ class NEaRGraphPolicy(NEaRPolicy):
             "cell": ((g,), torch.float32),
             "origin": ((g,), torch.float32),
         }
+        arrays = {} if built is None else built.tensors()
         for key, (shape, dtype) in shapes.items():
-            value = (
-                torch.zeros(shape, dtype=dtype)
-                if built is None
-                else torch.as_tensor(built.tensors()[key], dtype=dtype)
-            )
+            value = torch.as_tensor(arrays[key], dtype=dtype) if arrays else torch.zeros(shape, dtype=dtype)
             self.register_buffer(f"graph_{key}", value)
         self.register_buffer(
             "goal_dim_index", torch.tensor(config.goal_dims or [], dtype=torch.long), persistent=False
