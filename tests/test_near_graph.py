@@ -598,3 +598,22 @@ def test_the_build_refuses_a_dataset_whose_stats_cannot_be_compared(near_checkpo
     with pytest.raises(ConfigError, match="cannot tell whether"):
         check_same_data({"observation.state": {}}, {"observation.state": {}}, "data", "ckpt")
     check_same_data(ours, {"observation.state": {"mean": [0.0] * 28, "std": [1.0] * 28}}, "data", "ckpt")
+
+
+@pytest.mark.parametrize("name", ["near-graph-scene-play", "near-graph-cube-double-play"])
+def test_the_nearest_node_is_a_full_scans_on_a_shipped_graph(name):
+    """Off-grid cells snap to the node a full L1 scan finds (the lowest index among ties), at its distance."""
+    from safetensors.numpy import load_file
+
+    from lerobot_near.policies.near_graph.graph import TENSORS
+
+    weights = load_file(Path(__file__).parents[1] / "pretrained" / name / "model.safetensors")
+    graph = GoalGraph.from_tensors({k: weights[f"graph_{k}"] for k in TENSORS})
+    rng = np.random.default_rng(0)
+    keys = graph.cells[rng.integers(0, graph.num_nodes, 300)] + rng.integers(
+        -4, 5, (300, graph.cells.shape[1])
+    )
+    nodes, snap = graph.lookup(keys)
+    full = np.abs(graph.cells[None].astype(np.int64) - keys[:, None]).sum(-1)
+    assert (snap > 0).sum() > 200  # most keys are off the data's cells
+    assert np.array_equal(nodes, full.argmin(1)) and np.array_equal(snap, full.min(1))
