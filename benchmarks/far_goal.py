@@ -1,4 +1,4 @@
-"""Go/no-go numbers for the far-goal layer (policies/near_graph) on one near_graph checkpoint.
+"""Go/no-go numbers for a far-goal layer (policies/near_graph, policies/near_landmarks) on one checkpoint.
 
     python -m benchmarks.far_goal --policy_path=<near_graph folder> --task=puzzle-3x3-play-v0 \\
         --val_root=<data>/lerobot/puzzle-3x3-play-1000ep-val --n_episodes=10 \\
@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from benchmarks.subgoal_reach import landmark_reach, subgoal_reach
 
 
 def held_out_pairs(val_root: str, pairs: int = 2000, max_gap: int = 500, seed: int = 0):
@@ -93,28 +95,9 @@ def graph_from_dataset(root: str, cell_radii: float = 1.0):
     return policy, meta.stats, time.perf_counter() - started
 
 
-def subgoal_reach(plan_log: list[dict], row: int, n_calls: int, cells=None) -> tuple[int, int]:
-    """(subgoals handed, subgoals reached) for one rollout row over its first ``n_calls`` replanning calls. A
-    subgoal is reached when a later call starts in its node, or, given the graph's ``cells``, in a node at
-    most one cell away on every goal dim (about a success radius: what OGBench's test would call there)."""
-    handed = reached = 0
-    calls = plan_log[:n_calls]
-
-    def at(node: int, sub: int) -> bool:
-        return node == sub or (cells is not None and int(abs(cells[node] - cells[sub]).max()) <= 1)
-
-    for i, call in enumerate(calls):
-        sub = int(call["subgoal_node"][row])
-        if sub < 0 or (i > 0 and int(calls[i - 1]["subgoal_node"][row]) == sub):
-            continue  # the goal itself, or the same subgoal as the call before
-        handed += 1
-        reached += any(at(int(later["node"][row]), sub) for later in calls[i + 1 :])
-    return handed, reached
-
-
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy_path", default=None, help="a near_graph checkpoint folder")
+    p.add_argument("--policy_path", default=None, help="a near_graph or near_landmarks checkpoint folder")
     p.add_argument(
         "--dataset_root", default=None, help="instead: build the graph from this training dataset alone"
     )
@@ -138,7 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
 
     from lerobot.envs import make_env_pre_post_processors
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.policies.factory import make_pre_post_processors
     from lerobot.scripts.lerobot_eval import rollout
     from lerobot.utils.random_utils import set_seed
 
@@ -164,7 +147,10 @@ def main(argv: list[str] | None = None) -> dict:
         if args.val_root:
             result["distance"] = graph_spearman(policy, stats, args.val_root)
         return write_result(result, args.out)
-    policy = get_policy_class("near_graph").from_pretrained(args.policy_path).eval()
+    from lerobot_near.core.checkpoints import load_policy
+
+    policy = load_policy(None, args.policy_path).eval()
+    landmarks = policy.name == "near_landmarks"
     for item in filter(None, args.policy_overrides.split(",")):
         key, value = item.split("=", 1)
         setattr(policy.config, key, json.loads(value))
@@ -174,14 +160,28 @@ def main(argv: list[str] | None = None) -> dict:
         "task": args.task,
         "overrides": args.policy_overrides,
         "machine": {"cpu": platform.processor() or _cpu_model(), "threads": torch.get_num_threads()},
-        "graph": {
+    }
+    if landmarks:
+        cfg = policy.config
+        stats = checkpoint_state_stats(args.policy_path, cfg)["observation.state"]
+        tolerance = torch.tensor(cfg.distance_goal_tolerance) / (
+            stats["std"][cfg.goal_dims] + cfg.state_std_floor
+        )
+        marks = policy.landmark_states[:, cfg.goal_dims]
+        result["landmarks"] = {
+            "landmarks": cfg.landmarks_built.num_landmarks,
+            "edge_steps": cfg.landmark_edge_steps,
+            "reach_steps": cfg.landmark_reach_steps,
+        }
+    else:
+        result["graph"] = {
             "nodes": policy.config.graph_built.num_nodes,
             "edges": policy.config.graph_built.num_edges,
             "reach_steps": policy.config.graph_reach_steps,
             "min_dwell": policy.config.graph_min_dwell,
-        },
-    }
-    if args.val_root:
+        }
+    sub_key = "subgoal_landmark" if landmarks else "subgoal_node"
+    if args.val_root and not landmarks:
         result["distance"] = graph_spearman(
             policy, checkpoint_state_stats(args.policy_path, policy.config), args.val_root
         )
@@ -218,12 +218,15 @@ def main(argv: list[str] | None = None) -> dict:
                 for row in range(min(args.batch_size, args.n_episodes - first)):
                     steps = int(done[row].float().argmax()) + 1 if done[row].any() else int(done.shape[1])
                     n_calls = sum(1 for c in policy.plan_log if c["step"] < steps)
-                    h, r = subgoal_reach(policy.plan_log, row, n_calls, policy.graph.cells)
+                    if landmarks:
+                        h, r = landmark_reach(policy.plan_log, row, n_calls, marks, tolerance)
+                    else:
+                        h, r = subgoal_reach(policy.plan_log, row, n_calls, policy.graph.cells)
                     stats["handed"] += h
                     stats["reached"] += r
                     start = policy.plan_log[0]  # the episode's first call (the batch starts together)
                     stats["start_cost"].append(float(start["cost_to_go"][row]))
-                    stats["far_start"] += int(start["subgoal_node"][row] != GOAL)
+                    stats["far_start"] += int(start[sub_key][row] != GOAL)
                     stats["success"].append(bool(out["success"][row].any()))
                     stats["length"].append(steps)
             env.close()

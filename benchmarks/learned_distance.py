@@ -1,18 +1,21 @@
-"""Go/no-go for a learned far-goal distance: a goal-conditioned value V(s, g) over full states (arm included)
-read as a cost-to-go, against the true steps between two frames of one held-out episode.
+"""Go/no-go for a learned far-goal distance over full states (arm included), against the true steps between
+two frames of one held-out episode (``far_goal.held_out_pairs``, the pairs the grid graph's numbers use).
 
-    python -m benchmarks.learned_distance --policy_path=<gciql checkpoint> \\
+    python -m benchmarks.learned_distance --policy_path=<gciql or near_landmarks checkpoint> \\
         --val_root=<data>/lerobot/cube-double-play-1000ep-val --out=benchmarks/reports/cpu-1h/far_goal/x.json
 
-With OGBench's reward (-1 a step until the goal) and discount gamma, a value that has learnt the data's
-shortest paths is V = -(1 - gamma^d) / (1 - gamma) at d steps, so d = log(1 + (1 - gamma) V) / log(gamma);
-Spearman is rank-based, so the ranking of -V is what counts, and d is given in steps beside it. The same
-pairs (``far_goal.held_out_pairs``) measure the grid graph's cost-to-go (``benchmarks.far_goal``).
+* a ``gciql`` value V(s, g): with OGBench's reward (-1 a step until the goal) and discount gamma, a value that
+  has learnt the data's shortest paths is V = -(1 - gamma^d) / (1 - gamma) at d steps, so
+  d = log(1 + (1 - gamma) V) / log(gamma); Spearman is rank-based, so the ranking of -V is what counts;
+* a ``near_landmarks`` distance d(s, g) (in steps): read directly, with the end frame as a state goal and as
+  an object goal (its goal dims only, as OGBench's goals), and as the landmark graph's cost-to-go to the
+  object goal (the cost the layer plans with).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import torch
@@ -41,14 +44,49 @@ def pair_values(policy, normalize, states: torch.Tensor, start, end, batch: int 
     return np.concatenate(out)
 
 
+def implied_by_gap(steps: np.ndarray, gaps: np.ndarray) -> dict:
+    """The implied steps against the true ones, by gap bucket: [median implied, pairs]."""
+    implied = {}
+    for lo, hi in GAP_BUCKETS:
+        bucket = (gaps > lo) & (gaps <= hi)
+        if bucket.any():
+            implied[f"{lo}-{hi}"] = [float(np.median(steps[bucket])), int(bucket.sum())]
+    return implied
+
+
+def quality(cost: np.ndarray, gaps: np.ndarray, max_gap: int) -> dict:
+    near = gaps <= 200
+    return {
+        "distance": distance_quality(cost, gaps, max_gap),
+        "distance_within_200": distance_quality(cost[near], gaps[near], 200),
+        "implied_steps_by_gap": implied_by_gap(cost, gaps),
+    }
+
+
+@torch.no_grad()
+def landmark_costs(policy, s: torch.Tensor, g: torch.Tensor) -> tuple[np.ndarray, float, float]:
+    """The landmark graph's cost-to-go from each s to the goal dims of its g (what the layer plans with), the
+    graph's build seconds and the ms per pair of the rest (a new goal each: its Dijkstra included)."""
+    started = time.perf_counter()
+    policy.graph  # noqa: B018  (made here, timed apart)
+    build_s = time.perf_counter() - started
+    started = time.perf_counter()
+    cost = np.array(
+        [float(policy.planning_goal(s[k : k + 1], g[k : k + 1])[1]["cost_to_go"][0]) for k in range(len(s))]
+    )
+    return cost, build_s, (time.perf_counter() - started) / len(s) * 1e3
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy_path", required=True, help="a checkpoint whose policy has value(state, goal)")
+    p.add_argument("--policy_path", required=True, help="a gciql or near_landmarks checkpoint")
     p.add_argument("--val_root", required=True, help="the held-out LeRobotDataset (…-val)")
     p.add_argument("--pairs", type=int, default=2000)
     p.add_argument("--max_gap", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
 
     from lerobot.utils.constants import OBS_STATE
 
@@ -57,29 +95,37 @@ def main(argv: list[str] | None = None) -> dict:
     from lerobot_near.tools.build_graph import checkpoint_state_stats
 
     policy = load_policy(None, args.policy_path).eval()
-    if not hasattr(policy, "value"):
+    if not (hasattr(policy, "value") or hasattr(policy, "distance")):
         p.error(
-            f"{args.policy_path} is a {policy.name!r} checkpoint without a value V(s, g): give a gciql one"
+            f"{args.policy_path} is a {policy.name!r} checkpoint with neither a value V(s, g) nor a distance "
+            "d(s, g): give a gciql or near_landmarks one"
         )
     cfg = policy.config
     stats = checkpoint_state_stats(args.policy_path, cfg)
     normalize = feature_normalizer(stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor)
     memory, start, end = held_out_pairs(args.val_root, args.pairs, args.max_gap)
-    value = pair_values(policy, normalize, memory.states, start, end)
-    steps, gaps = value_steps(value, cfg.discount), end - start
-    implied = {}  # the implied steps against the true ones, by gap bucket: [median implied, pairs]
-    for lo, hi in GAP_BUCKETS:
-        bucket = (gaps > lo) & (gaps <= hi)
-        if bucket.any():
-            implied[f"{lo}-{hi}"] = [float(np.median(steps[bucket])), int(bucket.sum())]
-    near = gaps <= 200
-    result = {
-        "policy_path": args.policy_path,
-        "val_root": args.val_root,
-        "distance": distance_quality(-value, gaps, args.max_gap),
-        "distance_within_200": distance_quality(-value[near], gaps[near], 200),
-        "implied_steps_by_gap": implied,
-    }
+    gaps = end - start
+    result = {"policy_path": args.policy_path, "val_root": args.val_root, "threads": args.threads}
+    if hasattr(policy, "value"):
+        value = pair_values(policy, normalize, memory.states, start, end)
+        result.update(quality(value_steps(value, cfg.discount), gaps, args.max_gap))
+        # the ranking of -V (finite where the implied steps are not)
+        result["distance"] = distance_quality(-value, gaps, args.max_gap)
+        result["distance_within_200"] = distance_quality(-value[gaps <= 200], gaps[gaps <= 200], 200)
+        return write_result(result, args.out)
+    x = normalize(memory.states)
+    s, g = x[torch.as_tensor(start)], x[torch.as_tensor(end)]
+    with torch.no_grad():
+        result["state_goal"] = quality(policy.distance(s, g, objects_only=False).numpy(), gaps, args.max_gap)
+        result["object_goal"] = quality(policy.distance(s, g, objects_only=True).numpy(), gaps, args.max_gap)
+    cost, build_s, ms = landmark_costs(policy, s, g)
+    result["landmark_graph"] = quality(cost, gaps, args.max_gap)
+    result["landmark_graph"].update(
+        landmarks=len(policy.landmark_states),
+        edges=policy.graph.num_edges,
+        build_seconds=round(build_s, 1),
+        ms_per_pair=round(ms, 2),
+    )
     return write_result(result, args.out)
 
 

@@ -29,7 +29,33 @@ def synthetic_episode(rng: np.random.Generator, length: int) -> tuple[np.ndarray
     return states, actions
 
 
-def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = "local/near_tiny"):
+def ramp_episode(rng: np.random.Generator, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """An arm carrying the cube on a straight line in the plane at one speed (the effector's and the cube's
+    x, y move together; every other dim is 0): the steps between two states of any such episode are their
+    distance over ``RAMP_SPEED``, and episodes from random starts in random directions cover the plane."""
+    angle = rng.uniform(0, 2 * np.pi)
+    direction = np.array([np.cos(angle), np.sin(angle)], dtype=np.float32)
+    path = rng.uniform(-1, 1, size=2).astype(np.float32) + RAMP_SPEED * np.arange(length)[:, None] * direction
+    states = np.zeros((length, STATE_DIM), dtype=np.float32)
+    states[:, RAMP_DIMS[:2]] = path
+    states[:, RAMP_DIMS[2:]] = path
+    actions = np.zeros((length, ACTION_DIM), dtype=np.float32)
+    actions[:, :2] = direction
+    return states, actions
+
+
+RAMP_SPEED = 0.005  # state units per step of ramp_episode
+RAMP_DIMS = [12, 13, 19, 20]  # cube-single's effector x, y and cube x, y
+
+
+def write_dataset(
+    root,
+    n_episodes: int,
+    length: int,
+    seed: int,
+    repo_id: str = "local/near_tiny",
+    episode=synthetic_episode,
+):
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_near.envs.layout import ACTION_NAMES
@@ -48,7 +74,7 @@ def write_dataset(root, n_episodes: int, length: int, seed: int, repo_id: str = 
     rng = np.random.default_rng(seed)
     episodes = []
     for _ in range(n_episodes):
-        states, actions = synthetic_episode(rng, length)
+        states, actions = episode(rng, length)
         episodes.append(states)
         for s, a in zip(states, actions, strict=True):
             ds.add_frame({"observation.state": s, "action": a, "task": "tiny"})
@@ -73,6 +99,23 @@ def tiny_config(**overrides):
     )
     kwargs.update(overrides)
     return NEaRConfig(**kwargs)
+
+
+def tiny_near_settings() -> dict:
+    """The tiny NEaR's own settings, for the configs of the layers above it (near_graph, near_landmarks)."""
+    base = tiny_config().__dict__
+    keys = (
+        "device",
+        "horizon",
+        "state_stride",
+        "dim_model",
+        "n_layers",
+        "n_heads",
+        "dim_feedforward",
+        "inverse_dynamics_hidden_dims",
+        "n_action_steps",
+    )
+    return {k: base[k] for k in keys}
 
 
 def make_tiny_policy(dataset, **overrides):

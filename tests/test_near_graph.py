@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import TINY_TRAIN_FLAGS, tiny_config
+from helpers import TINY_TRAIN_FLAGS, tiny_near_settings
 
 from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.core.errors import CheckpointError, ConfigError
@@ -88,22 +88,7 @@ def test_graph_survives_its_tensors(known_graph):
 
 
 def _graph_config(**kw) -> NEaRGraphConfig:
-    base = tiny_config().__dict__.copy()
-    keep = {
-        k: base[k]
-        for k in (
-            "device",
-            "horizon",
-            "state_stride",
-            "dim_model",
-            "n_layers",
-            "n_heads",
-            "dim_feedforward",
-            "inverse_dynamics_hidden_dims",
-            "n_action_steps",
-        )
-    }
-    return NEaRGraphConfig(**keep, goal_groups=["objects"], **kw)
+    return NEaRGraphConfig(**tiny_near_settings(), goal_groups=["objects"], **kw)
 
 
 @pytest.fixture(scope="module")
@@ -486,7 +471,7 @@ def test_lerobot_eval_runs_the_graph_checkpoint_by_path_and_lerobot_train_builds
 
 
 def test_the_go_no_go_counts_a_subgoal_as_reached_when_a_later_call_starts_in_it():
-    from benchmarks.far_goal import subgoal_reach
+    from benchmarks.subgoal_reach import subgoal_reach
 
     def call(node, sub):
         return {"node": torch.tensor([node]), "subgoal_node": torch.tensor([sub])}
@@ -498,7 +483,7 @@ def test_the_go_no_go_counts_a_subgoal_as_reached_when_a_later_call_starts_in_it
 
 
 def test_the_go_no_go_also_counts_a_subgoal_reached_within_a_cell():
-    from benchmarks.far_goal import subgoal_reach
+    from benchmarks.subgoal_reach import subgoal_reach
 
     cells = np.array([[0, 0], [5, 5], [6, 4], [9, 9]])
     log = [

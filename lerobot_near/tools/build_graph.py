@@ -74,23 +74,29 @@ def checkpoint_state_stats(policy_path: str, config) -> dict:
     )
 
 
-def check_same_data(checkpoint_stats: dict, dataset_stats: dict, dataset_root: str, policy_path: str) -> None:
+def check_same_data(
+    checkpoint_stats: dict,
+    dataset_stats: dict,
+    dataset_root: str,
+    policy_path: str,
+    flag: str = "--dataset_root",
+) -> None:
     """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer (at
-    least one of them must be there on both sides to tell)."""
+    least one of them must be there on both sides to tell). ``flag`` is the option that names the dataset."""
     ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
     compared = [key for key in ("mean", "std", "min", "max") if key in ours and key in theirs]
     if not compared:
         raise ConfigError(
             f"cannot tell whether {dataset_root} is the dataset {policy_path} was trained on: its "
             f"meta/stats.json has no state statistics the checkpoint's normalizer has ({sorted(ours)}). Give "
-            "the training dataset's folder as --dataset_root, with the stats LeRobot wrote for it."
+            f"the training dataset's folder as {flag}, with the stats LeRobot wrote for it."
         )
     for key in compared:
         a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
         if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
             raise ConfigError(
                 f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs "
-                "from the checkpoint's normalizer): give the training dataset's folder as --dataset_root."
+                f"from the checkpoint's normalizer): give the training dataset's folder as {flag}."
             )
 
 

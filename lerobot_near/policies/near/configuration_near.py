@@ -311,6 +311,23 @@ class NEaRConfig(MemoryFedPolicyConfig, PreTrainedConfig):
             )
         self.goal_dims = dims
 
+    def goal_success_radii(self, features: dict, why: str, instead: str) -> list[float]:
+        """OGBench's success radius of each goal dim's object (observation units), from the dataset's dim
+        names; a goal dim of no object is refused, saying ``why`` the layer needs the radii and what to give
+        ``instead``."""
+        from lerobot.utils.constants import OBS_STATE
+
+        from lerobot_near.envs.layout import group_of, success_radius
+
+        names = features[OBS_STATE]["names"]
+        try:
+            return [success_radius(group_of(names[d])) for d in self.goal_dims]
+        except KeyError as e:
+            raise ConfigError(
+                f"{why}: {e.args[0]}; clamp only object groups (--policy.goal_groups='[objects]') or give "
+                f"{instead}."
+            ) from None
+
     def validate_features(self) -> None:
         self.check_state_and_action("plans over states")
         if self.goal_groups and self.goal_dims is None:

@@ -100,19 +100,12 @@ class NEaRGraphConfig(NEaRConfig):
         super().set_dataset_feature_metadata(features)
         if self.graph_cell_sizes is not None or not self.goal_groups:
             return
-        from lerobot.utils.constants import OBS_STATE
-
-        from lerobot_near.envs.layout import group_of, success_radius
-
-        names = features[OBS_STATE]["names"]
-        try:
-            radii = [success_radius(group_of(names[d])) for d in self.goal_dims]
-        except KeyError as e:
-            raise ConfigError(
-                f"near_graph grids each goal dim by its object's success radius: {e.args[0]}; clamp only "
-                "object groups (--policy.goal_groups='[objects]') or give the cells in observation units "
-                "(--policy.graph_cell_sizes, or lerobot-near-graph --graph_cell_sizes)."
-            ) from None
+        radii = self.goal_success_radii(
+            features,
+            "near_graph grids each goal dim by its object's success radius",
+            "the cells in observation units (--policy.graph_cell_sizes, or lerobot-near-graph "
+            "--graph_cell_sizes)",
+        )
         self.graph_cell_sizes = [r * self.graph_cell_radii for r in radii]
 
     def validate_features(self) -> None:

@@ -1,0 +1,282 @@
+"""NEaRLandmarksPolicy: NEaR planning toward a landmark on the learned distance's shortest path to the goal.
+
+At each of NEaR's replanning calls (``planning_goal``) the learned distance d(s, g) (temporal_distance.py)
+scores the landmarks from the state, and Dijkstra over the landmark graph (landmarks.py) their cost to the
+goal; while the goal is beyond ``landmark_reach_steps``, NEaR is handed the goal with its goal dims set to the
+landmark's that lies within that reach and is nearest the goal. NEaR then plans as ever (Eq. 9-12) and acts
+through inverse dynamics (Eq. 13).
+
+The distance's weights and the landmark frames are in the checkpoint (``model.safetensors``), so it plans
+with no dataset at hand. The landmark graph's edges depend only on them and are made at the first plan after
+a load (or after a training step).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from lerobot.utils.constants import OBS_STATE
+from safetensors.torch import load_file
+from torch import Tensor
+
+from lerobot_near.core.errors import CheckpointError, ConfigError
+from lerobot_near.core.host_logs import host_logs
+from lerobot_near.core.processor import feature_normalizer
+from lerobot_near.core.rank_random import with_rank_draws
+from lerobot_near.policies.near.modeling_near import NEaRPolicy
+from lerobot_near.policies.near_landmarks.configuration_near_landmarks import (
+    LandmarksBuild,
+    NEaRLandmarksConfig,
+)
+from lerobot_near.policies.near_landmarks.landmarks import (
+    LandmarkGraph,
+    choose_subgoal,
+    landmark_edges,
+    pick_landmarks,
+)
+from lerobot_near.policies.near_landmarks.temporal_distance import (
+    DistancePairs,
+    TemporalDistance,
+    distance_loss,
+)
+
+logger = logging.getLogger(__name__)
+# NEaR settings that shape its weights or its plans: a near_weights_path checkpoint must agree on them
+NEAR_SETTINGS = (
+    "horizon",
+    "state_stride",
+    "prefix_length",
+    "energy_head",
+    "dim_model",
+    "n_layers",
+    "n_heads",
+    "dim_feedforward",
+    "inverse_dynamics_hidden_dims",
+    "learnable_step_size",
+    "use_ema",
+    "train_refine_warmup_steps",
+    "goal_dims",
+    "candidate_goal_indices",
+    "num_inference_refine_steps",
+    "samples_per_candidate",
+    "n_action_steps",
+)
+NEAR_PARTS = ("energy.", "inverse_dynamics.", "ema.", "log_step_size", "ema_updates", "optimizer_updates")
+THE_GOAL = -1
+
+
+class NEaRLandmarksPolicy(NEaRPolicy):
+    config_class = NEaRLandmarksConfig
+    name = "near_landmarks"
+
+    def __init__(self, config: NEaRLandmarksConfig, dataset_meta=None, dataset_stats=None, **kwargs):
+        super().__init__(config, dataset_meta=dataset_meta, dataset_stats=dataset_stats, **kwargs)
+        d = config.state_dim
+        self.distance = TemporalDistance(
+            d, config.goal_dims or [], tuple(config.distance_hidden_dims), config.distance_max_steps
+        )
+        self._pairs: DistancePairs | None = None
+        landmarks = None
+        if self.memory is not None:
+            self._pairs = self._distance_pairs(dataset_stats)
+            if config.landmarks_built is None:
+                index = pick_landmarks(self.memory.states, config.landmark_count, config.landmark_seed)
+                landmarks = self.memory.states[index]
+                config.landmarks_built = LandmarksBuild(num_landmarks=len(index), seed=config.landmark_seed)
+        if landmarks is None:
+            n = config.landmarks_built.num_landmarks if config.landmarks_built else 0
+            landmarks = torch.zeros(n, d)
+        self.register_buffer("landmark_states", landmarks)
+        self.register_buffer(
+            "goal_dim_index", torch.tensor(config.goal_dims or [], dtype=torch.long), persistent=False
+        )
+        self._graph: LandmarkGraph | None = None
+        self._goal_costs: dict[bytes, np.ndarray] = {}
+        self.register_load_state_dict_post_hook(lambda module, _: module._forget_graph())
+        if config.near_weights_path and self.memory is not None:
+            self._load_near_weights(config.near_weights_path, dataset_stats)
+
+    # ------------------------------------------------------------------------------------------------
+    # Training
+    # ------------------------------------------------------------------------------------------------
+    def _distance_pairs(self, dataset_stats) -> DistancePairs:
+        cfg = self.config
+        normalize = feature_normalizer(
+            dataset_stats, OBS_STATE, cfg.normalization_mapping["STATE"], cfg.state_std_floor
+        )
+        scale = normalize(torch.ones(cfg.state_dim)) - normalize(torch.zeros(cfg.state_dim))
+        tolerance = torch.tensor(cfg.distance_goal_tolerance) * scale[list(cfg.goal_dims)]
+        return DistancePairs(
+            self.memory,
+            cfg.goal_dims,
+            tolerance,
+            cfg.distance_max_steps,
+            cfg.distance_p_objects,
+            cfg.distance_p_random,
+        )
+
+    @property
+    def near_frozen(self) -> bool:
+        return self.config.near_weights_path is not None
+
+    def _load_near_weights(self, path: str, dataset_stats) -> None:
+        """NEaR's weights from a trained checkpoint, held fixed; its state normalizer must be this
+        dataset's."""
+        from lerobot_near.tools.build_graph import check_same_data, checkpoint_state_stats
+
+        folder = Path(path)
+        weights = folder / "model.safetensors"
+        if not weights.is_file():
+            raise CheckpointError(
+                f"near_weights_path={path} holds no model.safetensors: give a NEaR or near_graph checkpoint "
+                "folder (…/checkpoints/last/pretrained_model, or pretrained/near-graph-<dataset>)."
+            )
+        from lerobot_near.core.checkpoints import load_policy
+
+        source_cfg = load_policy(None, path).config
+        differ = [
+            f"--policy.{k}={json.dumps(getattr(source_cfg, k))}"
+            for k in NEAR_SETTINGS
+            if getattr(source_cfg, k) != getattr(self.config, k)
+        ]
+        if differ:
+            raise ConfigError(
+                f"near_weights_path={path} was trained with other NEaR settings than this config's: give "
+                f"{' '.join(differ)} (its config.json's)."
+            )
+        check_same_data(
+            checkpoint_state_stats(path, source_cfg),
+            dataset_stats,
+            "this training dataset",
+            path,
+            flag="--dataset.root (or near_weights_path the checkpoint of this dataset)",
+        )
+        tensors = {k: v for k, v in load_file(weights).items() if k.startswith(NEAR_PARTS)}
+        own = {k: v for k, v in self.state_dict().items() if k.startswith(NEAR_PARTS)}
+        wrong = sorted(k for k in own if k not in tensors or tuple(tensors[k].shape) != tuple(own[k].shape))
+        if wrong:
+            raise CheckpointError(
+                f"near_weights_path={path}: its NEaR does not fit this config ({', '.join(wrong[:4])} "
+                "missing or of another shape): give the same --policy.dim_model, n_layers, n_heads, "
+                "dim_feedforward, horizon and inverse_dynamics_hidden_dims as its config.json."
+            )
+        self.load_state_dict(tensors, strict=False)
+        for module in (self.energy, self.inverse_dynamics):
+            module.requires_grad_(False)
+        self.log_step_size.requires_grad_(False)
+        logger.info("near_landmarks: NEaR's weights from %s, held fixed; the distance trains", path)
+
+    def get_optim_params(self):
+        if self.near_frozen:
+            return [{"params": list(self.distance.parameters())}]
+        return super().get_optim_params()
+
+    @torch.no_grad()
+    def update(self):
+        """NEaR's EMA and step count (unless NEaR is held fixed); the edges follow the distance's new
+        weights."""
+        if not self.near_frozen:
+            super().update()
+        self._forget_graph()
+
+    @with_rank_draws
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if self._pairs is None:
+            raise RuntimeError(
+                "near_landmarks trains its distance on pairs of the dataset's frames, but this policy was "
+                "built without one: create it with make_policy(cfg, ds_meta=...) (lerobot-train does)."
+            )
+        state = batch[OBS_STATE]
+        self.memory = self._pairs.memory = self._pairs.memory.to(state.device)
+        pairs = self._pairs.sample(self.config.distance_batch_size)
+        d_loss = distance_loss(self.distance, tuple(t.to(state.device) for t in pairs)).mean()
+        weighted = self.config.distance_loss_weight * d_loss
+        if self.near_frozen:
+            loss = weighted if reduction == "mean" else weighted.expand(state.shape[0])
+            return loss, host_logs({"distance_loss": d_loss})
+        loss, logs = super().forward(batch, reduction)
+        logs.update(host_logs({"distance_loss": d_loss}))
+        return loss + weighted, logs
+
+    # ------------------------------------------------------------------------------------------------
+    # Planning
+    # ------------------------------------------------------------------------------------------------
+    def _forget_graph(self) -> None:
+        self._graph = None
+        self._goal_costs = {}
+
+    @property
+    def graph(self) -> LandmarkGraph:
+        """The landmark graph of the distance's current weights, made on first use."""
+        if self._graph is None:
+            started = time.perf_counter()
+            edges, steps = landmark_edges(
+                self.distance, self.landmark_states, self.config.landmark_edge_steps
+            )
+            self._graph = LandmarkGraph(len(self.landmark_states), edges.cpu().numpy(), steps.cpu().numpy())
+            logger.info(
+                "near_landmarks: %d landmarks, %d edges made in %.1f s",
+                len(self.landmark_states),
+                len(edges),
+                time.perf_counter() - started,
+            )
+        return self._graph
+
+    def _cost_to_goal(self, goal: Tensor) -> np.ndarray:
+        """(N,) every landmark's cost-to-go to ``goal`` (one row), cached per goal."""
+        key = goal[self.goal_dim_index].float().cpu().numpy().tobytes()
+        if key not in self._goal_costs:
+            marks = self.landmark_states
+            to_goal = self.distance(marks, goal[None].expand(len(marks), -1), objects_only=True)
+            self._goal_costs[key] = self.graph.cost_to_goal(
+                to_goal.float().cpu().numpy(), self.config.landmark_edge_steps
+            )
+        return self._goal_costs[key]
+
+    def planning_goal(self, state: Tensor, goal: Tensor) -> tuple[Tensor, dict]:
+        """(B, D) normalized state and goal -> the goal NEaR plans toward per row (the episode's goal when it
+        is within reach or no landmark leads to it, else the goal with its goal dims set to the landmark's),
+        and the choice: where the state's objects are, the landmark, the cost-to-go and the direct
+        distance."""
+        cfg = self.config
+        if cfg.landmarks_built is None or cfg.landmarks_built.num_landmarks == 0 or cfg.goal_dims is None:
+            raise ConfigError(
+                "this near_landmarks policy holds no landmarks: they are drawn from a training dataset "
+                "(lerobot-train --policy.type=near_landmarks --dataset.root=<dataset>)."
+            )
+        with torch.inference_mode(False), torch.no_grad():
+            state, goal = state.float().clone(), goal.float().clone()
+            direct = self.distance(state, goal, objects_only=True).cpu().numpy()
+            marks = self.landmark_states
+            from_state = self.distance.pairwise(state, marks, objects_only=False).cpu().numpy()
+            costs = [self._cost_to_goal(g) for g in goal]
+        picked = [
+            choose_subgoal(
+                from_state[b],
+                costs[b],
+                float(direct[b]),
+                cfg.landmark_reach_steps,
+                cfg.landmark_edge_steps,
+            )
+            for b in range(len(state))
+        ]
+        sub = np.array([s for s, _ in picked], dtype=np.int64)
+        target = goal.clone()
+        far = np.flatnonzero(sub != THE_GOAL)
+        if len(far):
+            rows = torch.as_tensor(far, device=goal.device)
+            dims = self.goal_dim_index
+            chosen = marks[torch.as_tensor(sub[far], device=goal.device)][:, dims]
+            target[rows[:, None], dims[None, :]] = chosen.to(target.dtype)
+        info = {
+            "objects": state[:, self.goal_dim_index].cpu(),
+            "subgoal_landmark": torch.as_tensor(sub),
+            "cost_to_go": torch.as_tensor(np.array([c for _, c in picked])),
+            "direct_steps": torch.as_tensor(direct),
+        }
+        return target, info
