@@ -3,10 +3,24 @@ window holds, the checkpoint alone, training over a fixed NEaR, and the refusals
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
-from helpers import RAMP_DIMS, RAMP_SPEED, ramp_episode, tiny_near_settings, train, write_dataset
+from helpers import (
+    RAMP_DIMS,
+    RAMP_SPEED,
+    TINY_TRAIN_FLAGS,
+    ramp_episode,
+    tiny_near_settings,
+    train,
+    write_dataset,
+)
 from scipy.stats import spearmanr
 
 from lerobot_near.core.errors import CheckpointError, ConfigError
@@ -207,3 +221,48 @@ def _features():
         {"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(28,))},
         {"action": PolicyFeature(type=FeatureType.ACTION, shape=(5,))},
     )
+
+
+def test_lerobot_train_trains_the_layer_over_a_fixed_near(landmarks_policy, ramp_dataset, tmp_path):
+    from lerobot.policies.factory import get_policy_class
+    from safetensors.torch import load_file
+
+    source, _, folder = landmarks_policy
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-train"),
+            "--policy.type=near_landmarks",
+            f"--policy.near_weights_path={folder}",
+            "--policy.device=cpu",
+            *TINY_TRAIN_FLAGS,
+            "--policy.n_layers=2",
+            "--policy.inverse_dynamics_hidden_dims=[64,64]",
+            "--policy.n_action_steps=2",
+            "--policy.landmark_count=50",
+            "--policy.push_to_hub=false",
+            "--dataset.repo_id=local/ramp",
+            f"--dataset.root={ramp_dataset.root}",
+            "--steps=2",
+            "--batch_size=8",
+            "--num_workers=0",
+            "--save_freq=2",
+            "--wandb.enable=false",
+            f"--output_dir={tmp_path / 'train'}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    saved = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((saved / "config.json").read_text())
+    assert config["type"] == "near_landmarks" and config["landmarks_built"]["num_landmarks"] == 50
+    weights, before = load_file(saved / "model.safetensors"), source.state_dict()
+    assert all(torch.equal(weights[k], before[k]) for k in before if k.startswith("energy."))
+    assert not torch.equal(weights["distance.net.0.weight"], before["distance.net.0.weight"])
+    loaded = get_policy_class("near_landmarks").from_pretrained(saved)
+    state = source.memory.states[:2].clone()
+    target, _ = loaded.planning_goal(state, source.memory.states[299:301].clone())
+    assert target.shape == state.shape
