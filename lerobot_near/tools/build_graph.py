@@ -80,9 +80,12 @@ def check_same_data(
     dataset_root: str,
     policy_path: str,
     flag: str = "--dataset_root",
+    within_std: float | None = None,
 ) -> None:
     """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer (at
-    least one of them must be there on both sides to tell). ``flag`` is the option that names the dataset."""
+    least one of them must be there on both sides to tell). ``flag`` is the option that names the dataset.
+    ``within_std``: a collection of the same data on another host (MuJoCo's floating point differs between
+    CPUs, so the episodes do) also passes: each statistic within that fraction of the checkpoint's std."""
     ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
     compared = [key for key in ("mean", "std", "min", "max") if key in ours and key in theirs]
     if not compared:
@@ -93,7 +96,11 @@ def check_same_data(
         )
     for key in compared:
         a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
-        if a.shape != b.shape or not torch.allclose(a, b, rtol=1e-3, atol=1e-4):
+        if a.shape == b.shape and within_std is not None and "std" in ours:
+            same = bool(((a - b).abs() <= within_std * ours["std"] + 1e-4).all())
+        else:
+            same = a.shape == b.shape and torch.allclose(a, b, rtol=1e-3, atol=1e-4)
+        if not same:
             raise ConfigError(
                 f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs "
                 f"from the checkpoint's normalizer): give the training dataset's folder as {flag}."

@@ -66,6 +66,9 @@ NEAR_SETTINGS = (
     "samples_per_candidate",
     "n_action_steps",
 )
+# near_weights_path's dataset may be a collection of the same data on another host: its statistics within this
+# fraction of the checkpoint's std (cube-double-play collected on two EPYC hosts: 0.017 on the mean).
+SAME_DATA_WITHIN_STD = 0.05
 NEAR_PARTS = ("energy.", "inverse_dynamics.", "ema.", "log_step_size", "ema_updates", "optimizer_updates")
 THE_GOAL = -1
 
@@ -155,6 +158,7 @@ class NEaRLandmarksPolicy(NEaRPolicy):
             "this training dataset",
             path,
             flag="--dataset.root (or near_weights_path the checkpoint of this dataset)",
+            within_std=SAME_DATA_WITHIN_STD,
         )
         tensors = {k: v for k, v in load_file(weights).items() if k.startswith(NEAR_PARTS)}
         own = {k: v for k, v in self.state_dict().items() if k.startswith(NEAR_PARTS)}
