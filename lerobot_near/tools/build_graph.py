@@ -85,9 +85,10 @@ def check_same_data(
     """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer (at
     least one of them must be there on both sides to tell). ``flag`` is the option that names the dataset.
     ``within_std``: a collection of the same data on another host (MuJoCo's floating point differs between
-    CPUs, so the episodes do) also passes: each statistic within that fraction of the checkpoint's std."""
+    CPUs, so the episodes do) also passes: its mean and std within that fraction of the checkpoint's std."""
     ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
-    compared = [key for key in ("mean", "std", "min", "max") if key in ours and key in theirs]
+    keys = ("mean", "std") if within_std is not None else ("mean", "std", "min", "max")  # extremes vary more
+    compared = [key for key in keys if key in ours and key in theirs]
     if not compared:
         raise ConfigError(
             f"cannot tell whether {dataset_root} is the dataset {policy_path} was trained on: its "
