@@ -7,15 +7,13 @@ two frames of one held-out episode (``far_goal.held_out_pairs``, the pairs the g
 * a ``gciql`` value V(s, g): with OGBench's reward (-1 a step until the goal) and discount gamma, a value that
   has learnt the data's shortest paths is V = -(1 - gamma^d) / (1 - gamma) at d steps, so
   d = log(1 + (1 - gamma) V) / log(gamma); Spearman is rank-based, so the ranking of -V is what counts;
-* a ``near_landmarks`` distance d(s, g) (in steps): read directly, with the end frame as a state goal and as
-  an object goal (its goal dims only, as OGBench's goals), and as the landmark graph's cost-to-go to the
-  object goal (the cost the layer plans with).
+* a ``near_landmarks`` distance d(s, g) (in steps), with the end frame as a state goal and as an object goal
+  (its goal dims only, as OGBench's goals: the cost the layer plans with).
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
@@ -63,20 +61,6 @@ def quality(cost: np.ndarray, gaps: np.ndarray, max_gap: int) -> dict:
     }
 
 
-@torch.no_grad()
-def landmark_costs(policy, s: torch.Tensor, g: torch.Tensor) -> tuple[np.ndarray, float, float]:
-    """The landmark graph's cost-to-go from each s to the goal dims of its g (what the layer plans with), the
-    graph's build seconds and the ms per pair of the rest (a new goal each: its Dijkstra included)."""
-    started = time.perf_counter()
-    policy.graph  # noqa: B018  (made here, timed apart)
-    build_s = time.perf_counter() - started
-    started = time.perf_counter()
-    cost = np.array(
-        [float(policy.planning_goal(s[k : k + 1], g[k : k + 1])[1]["cost_to_go"][0]) for k in range(len(s))]
-    )
-    return cost, build_s, (time.perf_counter() - started) / len(s) * 1e3
-
-
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy_path", required=True, help="a gciql or near_landmarks checkpoint")
@@ -118,14 +102,6 @@ def main(argv: list[str] | None = None) -> dict:
     with torch.no_grad():
         result["state_goal"] = quality(policy.distance(s, g, objects_only=False).numpy(), gaps, args.max_gap)
         result["object_goal"] = quality(policy.distance(s, g, objects_only=True).numpy(), gaps, args.max_gap)
-    cost, build_s, ms = landmark_costs(policy, s, g)
-    result["landmark_graph"] = quality(cost, gaps, args.max_gap)
-    result["landmark_graph"].update(
-        landmarks=len(policy.landmark_states),
-        edges=policy.graph.num_edges,
-        build_seconds=round(build_s, 1),
-        ms_per_pair=round(ms, 2),
-    )
     return write_result(result, args.out)
 
 

@@ -72,7 +72,6 @@ def test_the_distance_learns_the_steps_of_data_whose_distances_are_known():
 def _config(**kw) -> NEaRLandmarksConfig:
     settings = dict(
         landmark_count=1000,
-        landmark_edge_steps=50.0,
         landmark_reach_steps=30.0,
         distance_hidden_dims=(128, 128),
         distance_batch_size=256,
@@ -115,7 +114,7 @@ def landmarks_policy(ramp_dataset, tmp_path_factory):
     losses = train(policy, pre, ramp_dataset, steps=2, batch_size=8)
     assert all(np.isfinite(losses))
     _fit_distance(policy.distance, policy._pairs)
-    policy._forget_graph()
+    policy._forget_goals()
     policy.eval()
     folder = tmp_path_factory.mktemp("ckpt") / "near_landmarks"
     policy.save_pretrained(folder)

@@ -1,6 +1,6 @@
 """NEaR under a learned far-goal distance: d(s, g) over full states, learnt from the data's own episodes
-(temporal_distance.py), and a graph over landmark frames whose edges it weighs (landmarks.py) hand NEaR the
-next landmark on the way to a goal beyond its window. NEaR itself is unchanged.
+(temporal_distance.py), chooses the landmark frame near the state that lies nearest a goal beyond NEaR's
+window (landmarks.py), and NEaR plans toward it. NEaR itself is unchanged.
 
 Importing this package registers the policy type ``near_landmarks``.
 """

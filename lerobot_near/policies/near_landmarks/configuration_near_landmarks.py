@@ -1,15 +1,14 @@
 """NEaRLandmarksConfig: NEaR under a learned far-goal distance, registered with LeRobot as ``near_landmarks``.
 
 The grid graph (near_graph) knows only the objects' configurations the data visits, and not the arm. This
-layer learns a distance d(s, g) over full states from the data's own episodes (temporal_distance.py) and plans
-over landmark frames with it (landmarks.py): NEaR is handed the next landmark on the way, NEaR itself
-(energy, refinement, minimum-energy choice, inverse dynamics) unchanged.
+layer learns a distance d(s, g) over full states from the data's own episodes (temporal_distance.py) and
+chooses subgoals among landmark frames with it (landmarks.py): NEaR is handed the landmark near the state that
+lies nearest the goal, NEaR itself (energy, refinement, minimum-energy choice, inverse dynamics) unchanged.
 
 Training (``lerobot-train --policy.type=near_landmarks``) adds the distance's regression to NEaR's loss; with
 ``near_weights_path`` NEaR's weights come from a trained NEaR (or near_graph) checkpoint and stay fixed, and
 only the distance trains. The landmarks are drawn from the training frames when the policy is built on a
-dataset and saved with the weights (``landmarks_built``); their edges are the distance's and are made at the
-first plan after a load.
+dataset and saved with the weights (``landmarks_built``).
 """
 
 from __future__ import annotations
@@ -54,15 +53,16 @@ class NEaRLandmarksConfig(NEaRConfig):
     # trains. None: NEaR and the distance train together.
     near_weights_path: str | None = None
 
-    # --- The landmark graph (landmarks.py) ------------------------------------------------------------------
-    # Build: landmark frames drawn from the training data.
-    landmark_count: int = 2000
+    # --- The subgoals (landmarks.py) ---------------------------------------------------------------------
+    # Build: landmark frames drawn from the training data, the subgoals' candidates.
+    landmark_count: int = 5000
     landmark_seed: int = 0
-    # Edges: landmark pairs at most this many steps apart by the learned distance (a hop it is trusted on).
-    landmark_edge_steps: float = 60.0
-    # Run time: the subgoal is the landmark within this many steps of the state with the lowest cost-to-go;
-    # a goal this close is planned toward directly.
+    # Run time: candidates are the landmarks within this many steps of the state (by the distance), and the
+    # nearest landmark_neighbors (paying their steps beyond it); a goal this close is planned toward directly.
     landmark_reach_steps: float = 60.0
+    landmark_neighbors: int = 16
+    # Run time: a landmark is handed only if it is this many steps nearer the goal than the state.
+    landmark_min_gain: float = 10.0
     landmarks_built: LandmarksBuild | None = None
 
     def __post_init__(self):
@@ -77,10 +77,10 @@ class NEaRLandmarksConfig(NEaRConfig):
                 "distance_max_steps, distance_batch_size and landmark_count must be >= 1, got "
                 f"{self.distance_max_steps}, {self.distance_batch_size} and {self.landmark_count}."
             )
-        if self.landmark_edge_steps <= 0 or self.landmark_reach_steps <= 0:
+        if self.landmark_reach_steps <= 0 or self.landmark_neighbors < 1 or self.landmark_min_gain < 0:
             raise ConfigError(
-                f"landmark_edge_steps and landmark_reach_steps must be > 0, got {self.landmark_edge_steps} "
-                f"and {self.landmark_reach_steps}."
+                f"landmark_reach_steps must be > 0, landmark_neighbors >= 1 and landmark_min_gain >= 0, got "
+                f"{self.landmark_reach_steps}, {self.landmark_neighbors} and {self.landmark_min_gain}."
             )
 
     def set_dataset_feature_metadata(self, features: dict) -> None:

@@ -1,21 +1,19 @@
-"""NEaRLandmarksPolicy: NEaR planning toward a landmark on the learned distance's shortest path to the goal.
+"""NEaRLandmarksPolicy: NEaR planning toward the landmark frame the learned distance puts nearest the goal.
 
 At each of NEaR's replanning calls (``planning_goal``) the learned distance d(s, g) (temporal_distance.py)
-scores the landmarks from the state, and Dijkstra over the landmark graph (landmarks.py) their cost to the
-goal; while the goal is beyond ``landmark_reach_steps``, NEaR is handed the goal with its goal dims set to the
-landmark's that lies within that reach and is nearest the goal. NEaR then plans as ever (Eq. 9-12) and acts
-through inverse dynamics (Eq. 13).
+scores the landmarks from the state and to the goal (landmarks.py); while the goal is beyond
+``landmark_reach_steps``, NEaR is handed the goal with its goal dims set to the chosen landmark's. NEaR then
+plans as ever (Eq. 9-12) and acts through inverse dynamics (Eq. 13).
 
 The distance's weights and the landmark frames are in the checkpoint (``model.safetensors``), so it plans
-with no dataset at hand. The landmark graph's edges depend only on them and are made at the first plan after
-a load (or after a training step).
+with no dataset at hand. The landmarks' distances to a goal are computed once per goal and kept until the
+next load or training step.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import time
 from pathlib import Path
 
 import numpy as np
@@ -33,12 +31,7 @@ from lerobot_near.policies.near_landmarks.configuration_near_landmarks import (
     LandmarksBuild,
     NEaRLandmarksConfig,
 )
-from lerobot_near.policies.near_landmarks.landmarks import (
-    LandmarkGraph,
-    choose_subgoal,
-    landmark_edges,
-    pick_landmarks,
-)
+from lerobot_near.policies.near_landmarks.landmarks import THE_GOAL, choose_subgoal, pick_landmarks
 from lerobot_near.policies.near_landmarks.temporal_distance import (
     DistancePairs,
     TemporalDistance,
@@ -70,7 +63,6 @@ NEAR_SETTINGS = (
 # fraction of the checkpoint's std (cube-double-play collected on two EPYC hosts: 0.017 on the mean).
 SAME_DATA_WITHIN_STD = 0.05
 NEAR_PARTS = ("energy.", "inverse_dynamics.", "ema.", "log_step_size", "ema_updates", "optimizer_updates")
-THE_GOAL = -1
 
 
 class NEaRLandmarksPolicy(NEaRPolicy):
@@ -98,9 +90,8 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         self.register_buffer(
             "goal_dim_index", torch.tensor(config.goal_dims or [], dtype=torch.long), persistent=False
         )
-        self._graph: LandmarkGraph | None = None
-        self._goal_costs: dict[bytes, np.ndarray] = {}
-        self.register_load_state_dict_post_hook(lambda module, _: module._forget_graph())
+        self._forget_goals()
+        self.register_load_state_dict_post_hook(lambda module, _: module._forget_goals())
         if config.near_weights_path and self.memory is not None:
             self._load_near_weights(config.near_weights_path, dataset_stats)
 
@@ -182,11 +173,11 @@ class NEaRLandmarksPolicy(NEaRPolicy):
 
     @torch.no_grad()
     def update(self):
-        """NEaR's EMA and step count (unless NEaR is held fixed); the edges follow the distance's new
+        """NEaR's EMA and step count (unless NEaR is held fixed); the cached distances follow the new
         weights."""
         if not self.near_frozen:
             super().update()
-        self._forget_graph()
+        self._forget_goals()
 
     @with_rank_draws
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
@@ -210,43 +201,22 @@ class NEaRLandmarksPolicy(NEaRPolicy):
     # ------------------------------------------------------------------------------------------------
     # Planning
     # ------------------------------------------------------------------------------------------------
-    def _forget_graph(self) -> None:
-        self._graph = None
-        self._goal_costs = {}
+    def _forget_goals(self) -> None:
+        self._to_goal: dict[bytes, np.ndarray] = {}
 
-    @property
-    def graph(self) -> LandmarkGraph:
-        """The landmark graph of the distance's current weights, made on first use."""
-        if self._graph is None:
-            started = time.perf_counter()
-            edges, steps = landmark_edges(
-                self.distance, self.landmark_states, self.config.landmark_edge_steps
-            )
-            self._graph = LandmarkGraph(len(self.landmark_states), edges.cpu().numpy(), steps.cpu().numpy())
-            logger.info(
-                "near_landmarks: %d landmarks, %d edges made in %.1f s",
-                len(self.landmark_states),
-                len(edges),
-                time.perf_counter() - started,
-            )
-        return self._graph
-
-    def _cost_to_goal(self, goal: Tensor) -> np.ndarray:
-        """(N,) every landmark's cost-to-go to ``goal`` (one row), cached per goal."""
+    def _landmarks_to_goal(self, goal: Tensor) -> np.ndarray:
+        """(N,) every landmark's object-goal distance to ``goal`` (one row), cached per goal."""
         key = goal[self.goal_dim_index].float().cpu().numpy().tobytes()
-        if key not in self._goal_costs:
+        if key not in self._to_goal:
             marks = self.landmark_states
-            to_goal = self.distance(marks, goal[None].expand(len(marks), -1), objects_only=True)
-            self._goal_costs[key] = self.graph.cost_to_goal(
-                to_goal.float().cpu().numpy(), self.config.landmark_edge_steps
-            )
-        return self._goal_costs[key]
+            steps = self.distance(marks, goal[None].expand(len(marks), -1), objects_only=True)
+            self._to_goal[key] = steps.float().cpu().numpy()
+        return self._to_goal[key]
 
     def planning_goal(self, state: Tensor, goal: Tensor) -> tuple[Tensor, dict]:
         """(B, D) normalized state and goal -> the goal NEaR plans toward per row (the episode's goal when it
-        is within reach or no landmark leads to it, else the goal with its goal dims set to the landmark's),
-        and the choice: where the state's objects are, the landmark, the cost-to-go and the direct
-        distance."""
+        is within reach or no landmark is nearer it, else the goal with its goal dims set to the landmark's),
+        and the choice: where the state's objects are, the landmark and the cost-to-go d(s, g)."""
         cfg = self.config
         if cfg.landmarks_built is None or cfg.landmarks_built.num_landmarks == 0 or cfg.goal_dims is None:
             raise ConfigError(
@@ -258,18 +228,19 @@ class NEaRLandmarksPolicy(NEaRPolicy):
             direct = self.distance(state, goal, objects_only=True).cpu().numpy()
             marks = self.landmark_states
             from_state = self.distance.pairwise(state, marks, objects_only=False).cpu().numpy()
-            costs = [self._cost_to_goal(g) for g in goal]
-        picked = [
+            to_goal = [self._landmarks_to_goal(g) for g in goal]
+        sub = [
             choose_subgoal(
                 from_state[b],
-                costs[b],
+                to_goal[b],
                 float(direct[b]),
                 cfg.landmark_reach_steps,
-                cfg.landmark_edge_steps,
+                cfg.landmark_neighbors,
+                cfg.landmark_min_gain,
             )
             for b in range(len(state))
         ]
-        sub = np.array([s for s, _ in picked], dtype=np.int64)
+        sub = np.array(sub, dtype=np.int64)
         target = goal.clone()
         far = np.flatnonzero(sub != THE_GOAL)
         if len(far):
@@ -280,7 +251,6 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         info = {
             "objects": state[:, self.goal_dim_index].cpu(),
             "subgoal_landmark": torch.as_tensor(sub),
-            "cost_to_go": torch.as_tensor(np.array([c for _, c in picked])),
-            "direct_steps": torch.as_tensor(direct),
+            "cost_to_go": torch.as_tensor(direct),
         }
         return target, info

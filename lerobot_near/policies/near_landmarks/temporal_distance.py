@@ -10,8 +10,8 @@ value over 1M frames learns slowly on one core: benchmarks/reports/cpu-1h/far_go
 * a **random** frame of another place in the data: the target is the cap ``max_steps`` ("far"), so pairs
   the episodes never join get no shortcut.
 
-Every target is capped at ``max_steps`` and regressed in log1p units, where short distances, the graph's
-edges, keep their resolution. The landmark graph (landmarks.py) sums short ones into long ones.
+Every target is capped at ``max_steps`` and regressed in log1p units, where short distances keep their
+resolution.
 """
 
 from __future__ import annotations
