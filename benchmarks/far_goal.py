@@ -170,7 +170,8 @@ def main(argv: list[str] | None = None) -> dict:
         marks = policy.landmark_states[:, cfg.goal_dims]
         result["landmarks"] = {
             "landmarks": cfg.landmarks_built.num_landmarks,
-            "edge_steps": cfg.landmark_edge_steps,
+            "neighbors": cfg.landmark_neighbors,
+            "min_gain": cfg.landmark_min_gain,
             "reach_steps": cfg.landmark_reach_steps,
         }
     else:
