@@ -69,9 +69,23 @@ def test_the_distance_learns_the_steps_of_data_whose_distances_are_known():
     assert np.median(np.abs(d - steps) / steps) < 0.25
 
 
+def test_the_subgoal_is_the_candidate_nearest_the_goal_and_the_goal_once_it_is_near():
+    from lerobot_near.policies.near_landmarks.landmarks import THE_GOAL, choose_subgoal
+
+    from_state = np.array([10.0, 50.0, 300.0, 90.0, 120.0])
+    to_goal = np.array([290.0, 250.0, 10.0, 240.0, 180.0])
+    pick = dict(reach=60.0, neighbors=1, min_gain=10.0)
+    assert choose_subgoal(from_state, to_goal, 300.0, **pick) == 1  # the one within reach nearest the goal
+    # more neighbors: landmark 4 lies 60 steps beyond the reach, 180 + 60 < 250; landmark 2 240 beyond
+    assert choose_subgoal(from_state, to_goal, 300.0, **{**pick, "neighbors": 5}) == 4
+    assert choose_subgoal(from_state, to_goal, 255.0, **pick) == THE_GOAL  # 250 is not 10 steps nearer
+    assert choose_subgoal(from_state, to_goal, 55.0, **pick) == THE_GOAL  # the goal is within reach
+
+
 def _config(**kw) -> NEaRLandmarksConfig:
     settings = dict(
         landmark_count=1000,
+        landmark_neighbors=1,  # the ramps' landmarks lie a dozen steps apart: some are always within reach
         landmark_reach_steps=30.0,
         distance_hidden_dims=(128, 128),
         distance_batch_size=256,
