@@ -18,6 +18,7 @@ from lerobot_near.datasets.convert import ConvertConfig
 from lerobot_near.envs.config import OGBenchEnvConfig
 from lerobot_near.policies.near.configuration_near import NEaRConfig
 from lerobot_near.policies.near_graph.configuration_near_graph import NEaRGraphConfig
+from lerobot_near.policies.near_landmarks.configuration_near_landmarks import NEaRLandmarksConfig
 from lerobot_near.tools.build_graph import BuildGraphConfig
 from lerobot_near.tools.diagnostics import DiagnoseConfig
 from lerobot_near.tools.release import ReleaseConfig
@@ -32,7 +33,11 @@ PLUGIN_COMMANDS = {
     "lerobot-near-graph": BuildGraphConfig,
 }
 # lerobot-train / lerobot-eval flags of the groups this plugin defines, checked against its configs
-GROUPS = {"policy": (NEaRGraphConfig,), "env": (OGBenchEnvConfig,), "eval": (EvalConfig,)}
+GROUPS = {
+    "policy": (NEaRGraphConfig, NEaRLandmarksConfig),
+    "env": (OGBenchEnvConfig,),
+    "eval": (EvalConfig,),
+}
 
 
 def _names(*classes) -> set[str]:
@@ -41,9 +46,9 @@ def _names(*classes) -> set[str]:
 
 def test_every_config_knob_is_in_the_readme():
     inherited = _names(PreTrainedConfig) - {"push_to_hub"}
-    for config in (NEaRConfig, NEaRGraphConfig):
+    for config in (NEaRConfig, NEaRGraphConfig, NEaRLandmarksConfig):
         # filled by the build, not set by users
-        sizes = {"graph_built", "graph_cell_sizes"}
+        sizes = {"graph_built", "graph_cell_sizes", "landmarks_built"}
         knobs = [f.name for f in dataclasses.fields(config) if f.name not in inherited | sizes]
         missing = [k for k in knobs if f"`{k}`" not in README]
         assert not missing, f"README.md does not document {missing}"

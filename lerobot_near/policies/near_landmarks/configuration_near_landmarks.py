@@ -55,7 +55,7 @@ class NEaRLandmarksConfig(NEaRConfig):
 
     # --- The subgoals (landmarks.py) ---------------------------------------------------------------------
     # Build: landmark frames drawn from the training data, the subgoals' candidates.
-    landmark_count: int = 5000
+    landmark_count: int = 2000
     landmark_seed: int = 0
     # Run time: candidates are the landmarks within this many steps of the state (by the distance), and the
     # nearest landmark_neighbors (paying their steps beyond it); a goal this close is planned toward directly.
