@@ -126,9 +126,9 @@ def main(argv: list[str] | None = None) -> dict:
     from lerobot.utils.random_utils import set_seed
 
     import lerobot_near  # noqa: F401
+    from lerobot_near.core.checkpoints import checkpoint_state_stats
     from lerobot_near.envs import OGBenchEnvConfig
     from lerobot_near.policies.near_graph.graph import GOAL
-    from lerobot_near.tools.build_graph import checkpoint_state_stats
 
     if (args.policy_path is None) == (args.dataset_root is None):
         p.error("give one of --policy_path (a near_graph checkpoint) or --dataset_root (the graph alone)")

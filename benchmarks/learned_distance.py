@@ -74,9 +74,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     from lerobot.utils.constants import OBS_STATE
 
-    from lerobot_near.core.checkpoints import load_policy
+    from lerobot_near.core.checkpoints import checkpoint_state_stats, load_policy
     from lerobot_near.core.processor import feature_normalizer
-    from lerobot_near.tools.build_graph import checkpoint_state_stats
 
     policy = load_policy(None, args.policy_path).eval()
     if not (hasattr(policy, "value") or hasattr(policy, "distance")):

@@ -575,7 +575,7 @@ def test_a_run_time_flag_for_the_built_grid_is_refused_naming_the_build(tmp_path
 
 
 def test_the_build_refuses_a_dataset_whose_stats_cannot_be_compared(near_checkpoint, tiny_dataset, tmp_path):
-    from lerobot_near.tools.build_graph import check_same_data
+    from lerobot_near.core.checkpoints import check_same_data
 
     ours = {"observation.state": {"mean": torch.zeros(28), "std": torch.ones(28)}}
     with pytest.raises(ConfigError, match="cannot tell whether .* is the dataset"):

@@ -7,10 +7,12 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import torch
+from lerobot.utils.constants import OBS_STATE
 from safetensors import SafetensorError
 from safetensors.torch import load_model
 
-from lerobot_near.core.errors import CheckpointError
+from lerobot_near.core.errors import CheckpointError, ConfigError
 
 
 class StrictWeightsLoading:
@@ -96,3 +98,53 @@ def save_beside_processors(policy, src: Path, dest: Path) -> None:
     for f in Path(src).iterdir():
         if f.name.startswith("policy_") or f.name == TRAIN_CONFIG:
             shutil.copy(f, dest / f.name)
+
+
+def checkpoint_state_stats(policy_path: str, config) -> dict:
+    """The checkpoint's own normalizer stats for the state (what planning normalizes with)."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    pre, _ = make_pre_post_processors(config, pretrained_path=policy_path)
+    for step in pre.steps:
+        stats = getattr(step, "stats", None) or {}
+        if OBS_STATE in stats:
+            return {
+                OBS_STATE: {k: torch.as_tensor(v, dtype=torch.float32) for k, v in stats[OBS_STATE].items()}
+            }
+    raise CheckpointError(
+        f"{policy_path} has no state normalizer stats in its preprocessor: is it a NEaR checkpoint?"
+    )
+
+
+def check_same_data(
+    checkpoint_stats: dict,
+    dataset_stats: dict,
+    dataset_root: str,
+    policy_path: str,
+    flag: str = "--dataset_root",
+    within_std: float | None = None,
+) -> None:
+    """The dataset must be the checkpoint's own: its state statistics match the checkpoint's normalizer (at
+    least one of them must be there on both sides to tell). ``flag`` is the option that names the dataset.
+    ``within_std``: a collection of the same data on another host (MuJoCo's floating point differs between
+    CPUs, so the episodes do) also passes: its mean and std within that fraction of the checkpoint's std."""
+    ours, theirs = checkpoint_stats[OBS_STATE], dataset_stats.get(OBS_STATE, {})
+    keys = ("mean", "std") if within_std is not None else ("mean", "std", "min", "max")  # extremes vary more
+    compared = [key for key in keys if key in ours and key in theirs]
+    if not compared:
+        raise ConfigError(
+            f"cannot tell whether {dataset_root} is the dataset {policy_path} was trained on: its "
+            f"meta/stats.json has no state statistics the checkpoint's normalizer has ({sorted(ours)}). Give "
+            f"the training dataset's folder as {flag}, with the stats LeRobot wrote for it."
+        )
+    for key in compared:
+        a, b = ours[key], torch.as_tensor(theirs[key], dtype=torch.float32)
+        if a.shape == b.shape and within_std is not None and "std" in ours:
+            same = bool(((a - b).abs() <= within_std * ours["std"] + 1e-4).all())
+        else:
+            same = a.shape == b.shape and torch.allclose(a, b, rtol=1e-3, atol=1e-4)
+        if not same:
+            raise ConfigError(
+                f"{dataset_root} is not the dataset {policy_path} was trained on (its state {key} differs "
+                f"from the checkpoint's normalizer): give the training dataset's folder as {flag}."
+            )

@@ -121,7 +121,7 @@ class NEaRLandmarksPolicy(NEaRPolicy):
     def _load_near_weights(self, path: str, dataset_stats) -> None:
         """NEaR's weights from a trained checkpoint, held fixed; its state normalizer must be this
         dataset's."""
-        from lerobot_near.tools.build_graph import check_same_data, checkpoint_state_stats
+        from lerobot_near.core.checkpoints import check_same_data, checkpoint_state_stats
 
         folder = Path(path)
         weights = folder / "model.safetensors"
