@@ -62,6 +62,7 @@ NEAR_SETTINGS = (
 # near_weights_path's dataset may be a collection of the same data on another host: its statistics within this
 # fraction of the checkpoint's std (cube-double-play collected on two EPYC hosts: 0.017 on the mean).
 SAME_DATA_WITHIN_STD = 0.05
+GOALS_KEPT = 256  # the landmarks' distances to this many goals are kept (one lerobot-eval batch has 10)
 NEAR_PARTS = ("energy.", "inverse_dynamics.", "ema.", "log_step_size", "ema_updates", "optimizer_updates")
 
 
@@ -208,6 +209,8 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         """(N,) every landmark's object-goal distance to ``goal`` (one row), cached per goal."""
         key = goal[self.goal_dim_index].float().cpu().numpy().tobytes()
         if key not in self._to_goal:
+            if len(self._to_goal) >= GOALS_KEPT:
+                self._to_goal.clear()
             marks = self.landmark_states
             steps = self.distance(marks, goal[None].expand(len(marks), -1), objects_only=True)
             self._to_goal[key] = steps.float().cpu().numpy()
