@@ -7,7 +7,7 @@ the candidate nearest the goal by the object-goal distance d(w, g), if it is nea
 ``min_gain`` steps; otherwise, or once the goal is within reach, NEaR is handed the goal.
 
 A Dijkstra over landmark edges of short learned hops was measured first and dropped: its edges left most
-held-out pairs without a path (benchmarks/reports/cpu-1h/far_goal.md, section 10).
+held-out pairs without a path (benchmarks/reports/cpu-1h/far_goal.md, section 10; its code is at 9bacee4).
 """
 
 from __future__ import annotations
