@@ -131,9 +131,9 @@ class NEaRLandmarksPolicy(NEaRPolicy):
                 f"near_weights_path={path} holds no model.safetensors: give a NEaR or near_graph checkpoint "
                 "folder (…/checkpoints/last/pretrained_model, or pretrained/near-graph-<dataset>)."
             )
-        from lerobot_near.core.checkpoints import load_policy
+        from lerobot.configs import PreTrainedConfig
 
-        source_cfg = load_policy(None, path).config
+        source_cfg = PreTrainedConfig.from_pretrained(path)  # the config alone: its weights are read below
         differ = [
             f"--policy.{k}={json.dumps(getattr(source_cfg, k))}"
             for k in NEAR_SETTINGS
@@ -244,7 +244,7 @@ class NEaRLandmarksPolicy(NEaRPolicy):
             for b in range(len(state))
         ]
         sub = np.array(sub, dtype=np.int64)
-        target = goal.clone()
+        target = goal  # a copy already (above)
         far = np.flatnonzero(sub != THE_GOAL)
         if len(far):
             rows = torch.as_tensor(far, device=goal.device)
