@@ -82,6 +82,21 @@ def test_the_subgoal_is_the_candidate_nearest_the_goal_and_the_goal_once_it_is_n
     assert choose_subgoal(from_state, to_goal, 55.0, **pick) == THE_GOAL  # the goal is within reach
 
 
+def test_landmarks_are_drawn_among_frames_whose_objects_rest():
+    from lerobot_near.policies.near_landmarks.landmarks import pick_landmarks, resting_frames
+
+    x = [0.0] * 11 + [0.25, 0.5, 0.75, 1.0] + [1.0] * 5  # at rest, carried over frames 11-14, at rest
+    first = np.zeros((20, 3), dtype=np.float32)
+    first[:, 1] = x
+    second = np.full((5, 3), 2.0, dtype=np.float32)  # still throughout: only its last 3 frames lack a future
+    memory = StateMemory.from_episodes([first, second])
+    rest = resting_frames(memory, [1], torch.tensor([0.01]), frames=3)
+    assert torch.nonzero(rest)[:, 0].tolist() == [*range(8), 14, 15, 16, 20, 21]
+    picked = pick_landmarks(memory.states, 100, seed=0, among=rest)
+    assert picked.tolist() == torch.nonzero(rest)[:, 0].tolist()  # all of them, sorted, none moving
+    assert len(pick_landmarks(memory.states, 5, seed=0, among=rest)) == 5
+
+
 def test_the_stall_gate_hands_a_landmark_only_after_patience_and_holds_it_until_reached():
     from lerobot_near.policies.near_landmarks.landmarks import THE_GOAL, StallGate
 

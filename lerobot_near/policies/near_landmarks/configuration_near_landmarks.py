@@ -27,6 +27,7 @@ class LandmarksBuild:
 
     num_landmarks: int = 0
     seed: int = 0
+    rest_frames: int = 0  # drawn among frames whose objects rest this long (0: among all frames)
 
 
 @PreTrainedConfig.register_subclass("near_landmarks")
@@ -57,6 +58,9 @@ class NEaRLandmarksConfig(NEaRConfig):
     # Build: landmark frames drawn from the training data, the subgoals' candidates.
     landmark_count: int = 2000
     landmark_seed: int = 0
+    # Build: landmarks are frames whose objects stay still (within 5 % of their arrival radius) for this many
+    # frames, not carried ones (0: any frame).
+    landmark_rest_frames: int = 8
     # Run time: candidates are the landmarks within this many steps of the state (by the distance), and the
     # nearest landmark_neighbors (paying their steps beyond it); a goal this close is planned toward directly.
     landmark_reach_steps: float = 60.0
@@ -77,6 +81,10 @@ class NEaRLandmarksConfig(NEaRConfig):
             raise ConfigError(
                 f"distance_p_objects must be in [0, 1] and distance_p_random in [0, 1), got "
                 f"{self.distance_p_objects} and {self.distance_p_random}."
+            )
+        if self.landmark_rest_frames < 0:
+            raise ConfigError(
+                f"landmark_rest_frames must be >= 0 (0: any frame), got {self.landmark_rest_frames}."
             )
         if min(self.distance_max_steps, self.distance_batch_size, self.landmark_count) < 1:
             raise ConfigError(

@@ -31,7 +31,13 @@ from lerobot_near.policies.near_landmarks.configuration_near_landmarks import (
     LandmarksBuild,
     NEaRLandmarksConfig,
 )
-from lerobot_near.policies.near_landmarks.landmarks import THE_GOAL, StallGate, choose_subgoal, pick_landmarks
+from lerobot_near.policies.near_landmarks.landmarks import (
+    THE_GOAL,
+    StallGate,
+    choose_subgoal,
+    pick_landmarks,
+    resting_frames,
+)
 from lerobot_near.policies.near_landmarks.temporal_distance import (
     DistancePairs,
     TemporalDistance,
@@ -81,9 +87,7 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         if self.memory is not None:
             self._pairs = self._distance_pairs(dataset_stats)
             if config.landmarks_built is None:
-                index = pick_landmarks(self.memory.states, config.landmark_count, config.landmark_seed)
-                landmarks = self.memory.states[index]
-                config.landmarks_built = LandmarksBuild(num_landmarks=len(index), seed=config.landmark_seed)
+                landmarks = self._pick_landmarks()
         if landmarks is None:
             n = config.landmarks_built.num_landmarks if config.landmarks_built else 0
             landmarks = torch.zeros(n, d)
@@ -114,6 +118,25 @@ class NEaRLandmarksPolicy(NEaRPolicy):
             cfg.distance_p_objects,
             cfg.distance_p_random,
         )
+
+    def _pick_landmarks(self) -> Tensor:
+        """The landmark frames, drawn among the frames at rest (landmarks.py), recorded in landmarks_built."""
+        cfg, frames = self.config, self.config.landmark_rest_frames
+        among = None
+        if frames:
+            among = resting_frames(self.memory, cfg.goal_dims, 0.05 * self._pairs.tolerance, frames)
+            if int(among.sum()) < cfg.landmark_count:
+                logger.warning(
+                    "near_landmarks: %d frames rest %d frames, fewer than landmark_count=%d: landmarks are "
+                    "drawn among all frames",
+                    int(among.sum()),
+                    frames,
+                    cfg.landmark_count,
+                )
+                among, frames = None, 0
+        index = pick_landmarks(self.memory.states, cfg.landmark_count, cfg.landmark_seed, among)
+        cfg.landmarks_built = LandmarksBuild(len(index), cfg.landmark_seed, rest_frames=frames)
+        return self.memory.states[index]
 
     @property
     def near_frozen(self) -> bool:
