@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from helpers import make_tiny_policy, train
+from helpers import make_tiny_policy, tiny_near_settings, train
 
 from lerobot_near.core.atomic import OutputExistsError
 from lerobot_near.policies.near.modeling_near import NEaRPolicy
@@ -303,3 +303,57 @@ def test_a_release_can_ship_a_measured_candidate_set(graph_checkpoint, tmp_path)
     # indices the checkpoint's horizon cannot hold are refused before anything is written
     cfg.candidate_goal_indices = [0, 99]
     _refused_before_writing(cfg, tmp_path, "outside")
+
+
+def test_a_near_landmarks_release_keeps_distance_and_landmarks_and_states_the_layers_success(
+    tiny_dataset, tmp_path
+):
+    """A near_landmarks checkpoint (NEaR, its distance and its landmark frames) becomes a release that acts
+    like it from the folder alone, with the layer's success and the distance's training on the card."""
+    from lerobot.policies.factory import get_policy_class, make_policy, make_pre_post_processors
+    from safetensors.torch import load_file
+
+    from lerobot_near.policies.near_landmarks.configuration_near_landmarks import NEaRLandmarksConfig
+
+    ds, _ = tiny_dataset
+    cfg = NEaRLandmarksConfig(
+        **tiny_near_settings(), landmark_count=40, distance_hidden_dims=(32, 32), distance_batch_size=64
+    )
+    policy = make_policy(cfg, ds_meta=ds.meta)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
+    train(policy, pre, ds, steps=3)
+    source = tmp_path / "pretrained_model"
+    for part in (policy, pre, post):
+        part.save_pretrained(source)
+    (source / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": "local/near_tiny"}}))
+    stage = {
+        "final": {"episodes_per_task": 100, "per_task": {str(t): 60.0 + t for t in range(6)[1:]}},
+        "steps": 12000,
+        "seed": 1000,
+        "train_wall_s": 1560.0,
+        "machine": "AMD EPYC (avx2, fma)",
+        "revision": "0123abcd",
+        "command": "lerobot-train --policy.type=near_landmarks --steps=12000",
+    }
+    result_path = tmp_path / "result.json"
+    stage["final"]["overall"] = 63.0
+    result_path.write_text(json.dumps({**RESULT, "near_landmarks": stage}))
+    dest = tmp_path / "near-landmarks-play"
+    release.build_release(
+        release.ReleaseConfig(policy_path=str(source), result_path=str(result_path), output_dir=str(dest))
+    )
+    weights = load_file(dest / "model.safetensors")
+    assert torch.equal(weights["landmark_states"], policy.landmark_states)
+    assert any(k.startswith("distance.") for k in weights)
+    loaded = get_policy_class("near_landmarks").from_pretrained(dest)
+    assert loaded.config.landmarks_built.num_landmarks == 40
+    observations = release.golden_observations()
+    assert torch.allclose(
+        torch.tensor(release.actions_at(dest, observations)),
+        torch.tensor(release.actions_at(source, observations)),
+        atol=1e-6,
+    )
+    card = (dest / "README.md").read_text()
+    assert "with a learned far-goal distance" in card and "40 landmark frames" in card
+    assert "| 61 | 62 | 63 | 64 | 65 | **63.0** |" in card  # the layer's evaluation, not NEaR's
+    assert "26 min of one core on AMD EPYC (avx2, fma)" in card and "--steps=12000" in card

@@ -1,5 +1,5 @@
-"""``lerobot-near-release``: turn a trained NEaR checkpoint (or a near_graph one, NEaR with its far-goal
-graph) into a small release folder, and upload one.
+"""``lerobot-near-release``: turn a trained NEaR checkpoint (or a near_graph or near_landmarks one, NEaR with
+its far-goal layer) into a small release folder, and upload one.
 
 A release folder has exactly the files LeRobot's ``push_to_hub`` uploads (``config.json``,
 ``model.safetensors``, the processor files, ``train_config.json`` and a model card ``README.md``), so it
@@ -29,7 +29,8 @@ from lerobot_near.core.cli import run_cli
 from lerobot_near.core.errors import CheckpointError, ConfigError
 
 MODEL_CARD = "README.md"
-RELEASED_TYPES = ("near", "near_graph")
+RELEASED_TYPES = ("near", "near_graph", "near_landmarks")
+LAYERS = RELEASED_TYPES[1:]
 
 
 @dataclass
@@ -74,7 +75,7 @@ def is_release_folder(path: Path) -> bool:
 
 
 def load_released(path_or_repo_id: str):
-    """The NEaR or near_graph policy saved at a folder or hub repo id (the class its config.json names)."""
+    """The NEaR (or layer) policy saved at a folder or hub repo id (the class its config.json names)."""
     policy = load_policy(None, path_or_repo_id)
     if policy.name not in RELEASED_TYPES:
         raise CheckpointError(
@@ -84,9 +85,9 @@ def load_released(path_or_repo_id: str):
     return policy
 
 
-def layer_result(result: dict) -> dict:
-    """A NEaR run's result as its far-goal layer's: the run, with the near_graph stage's final evaluation."""
-    return {**result, "method": "near_graph", "final": result["near_graph"]["final"]}
+def layer_result(result: dict, layer: str = "near_graph") -> dict:
+    """A NEaR run's result as its far-goal layer's: the run, with the layer stage's final evaluation."""
+    return {**result, "method": layer, "final": result[layer]["final"]}
 
 
 def inference_only(policy):
@@ -124,14 +125,14 @@ def build_release(cfg: ReleaseConfig) -> Path:
         # the config's own check (the indices must lie after the prefix, inside the horizon), before any write
         replace(policy.config, candidate_goal_indices=list(cfg.candidate_goal_indices))
         policy.config.candidate_goal_indices = list(cfg.candidate_goal_indices)
-    if result and policy.name == "near_graph":
-        if not result.get("near_graph"):
+    if result and policy.name in LAYERS:
+        if not result.get(policy.name):
             raise ConfigError(
-                f"{cfg.result_path} holds no near_graph evaluation, and the card of a near_graph release "
-                "states the layer's success: give the result file of the NEaR run whose near_graph stage "
-                "built this folder (benchmarks/reports/<budget>/runs/<run>.json)."
+                f"{cfg.result_path} holds no {policy.name} evaluation, and the card of a {policy.name} "
+                "release states the layer's success: give the result file of the NEaR run whose "
+                f"{policy.name} stage built this folder (benchmarks/reports/<budget>/runs/<run>.json)."
             )
-        result = layer_result(result)
+        result = layer_result(result, policy.name)
     policy = inference_only(policy)  # the same config object, the candidates above included
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
@@ -325,12 +326,14 @@ def model_card(
     # cube-single's benchmark datasets are named by type alone (play, noisy); the suite's by OGBench's name
     dataset_name = dataset if dataset.startswith(task.suite) else f"{task.suite}-{dataset}"
     layer = config.type == "near_graph"
+    landmarks = config.type == "near_landmarks"
+    title = {"near_graph": " with its far-goal graph", "near_landmarks": " with a learned far-goal distance"}
     lines = [
         "---",
         front_matter(name, result, dataset_name, task.env_id, task.suite).strip(),
         "---",
         "",
-        f"# {name}: NEaR{' with its far-goal graph' if layer else ''} on OGBench {dataset_name}",
+        f"# {name}: NEaR{title.get(config.type, '')} on OGBench {dataset_name}",
         "",
         "NEaR (Negative Energy as Reward) for LeRobot, from the `lerobot_policy_near` plugin: a non-causal "
         "transformer energy over strided state windows, planning by gradient refinement from noise toward "
@@ -364,6 +367,41 @@ def model_card(
             f" shortest path to the goal within {config.graph_reach_steps:g} env steps that the data"
             f" rests in ({config.graph_min_dwell:g}+ frames a visit); NEaR itself plans unchanged.",
         ]
+    if landmarks:
+        built = config.landmarks_built
+        lines += [
+            "",
+            "Far-goal layer (`near_landmarks`): a distance d(s, g) in env steps over the full state (an "
+            f"MLP {list(config.distance_hidden_dims)}, capped at {config.distance_max_steps}), regressed on "
+            f"pairs of the training data's own episodes, and {built.num_landmarks} landmark frames of that "
+            f"data (objects at rest {built.rest_frames}+ frames), both kept in model.safetensors, so no "
+            "dataset is needed. Before each replanning call NEaR is handed the objects of the landmark "
+            "within "
+            f"{config.landmark_reach_steps:g} steps of the state (or among its {config.landmark_neighbors} "
+            f"nearest) that lies nearest the goal, if {config.landmark_min_gain:g}+ steps nearer than the "
+            "state; NEaR itself plans unchanged.",
+        ]
+    if result and landmarks:
+        stage = result["near_landmarks"]
+        lines += [
+            "",
+            f"## Success (OGBench protocol, {result['final'].get('episodes_per_task')} episodes per task)",
+            "",
+            "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
+            "|---|---|---|---|---|---|",
+            "| "
+            + " | ".join(f"{result['final']['per_task'][str(t)]:.0f}" for t in range(1, 6))
+            + f" | **{result['final']['overall']:.1f}** |",
+            "",
+            "## Training",
+            "",
+            f"- NEaR: seed {result['seed']}, {result['steps']} steps x batch {result['batch_size']} "
+            f"(budget `{result.get('budget', '?')}`, revision `{result.get('revision', '?')}`), held fixed.",
+            f"- The distance: {stage['steps']} steps x {config.distance_batch_size} pairs, "
+            f"{stage['train_wall_s'] / 60:.0f} min of one core on {stage['machine']}, revision "
+            f"`{stage['revision']}`, seed {stage['seed']}: `{stage['command']}`.",
+        ]
+        return "\n".join(lines) + "\n"
     if result:
         final = result["final"]
         machine = result.get("machine", {})
