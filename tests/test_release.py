@@ -172,6 +172,16 @@ def graph_checkpoint(tiny_dataset, tmp_path_factory):
     return graph
 
 
+def _acts_alike(release_folder, checkpoint) -> bool:
+    """The release gives the checkpoint's actions at the golden observations."""
+    observations = release.golden_observations()
+    return torch.allclose(
+        torch.tensor(release.actions_at(release_folder, observations)),
+        torch.tensor(release.actions_at(checkpoint, observations)),
+        atol=1e-6,
+    )
+
+
 def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(graph_checkpoint, tmp_path):
     from lerobot_near.core.errors import ConfigError
 
@@ -202,12 +212,7 @@ def test_a_near_graph_release_keeps_the_graph_and_states_the_layers_success(grap
         and loaded.config.graph_built.num_nodes > 1
     )
     assert not any(k.startswith("ema") for k in loaded.state_dict())
-    observations = release.golden_observations()
-    assert torch.allclose(
-        torch.tensor(release.actions_at(dest, observations)),
-        torch.tensor(release.actions_at(graph_checkpoint, observations)),
-        atol=1e-6,
-    )
+    assert _acts_alike(dest, graph_checkpoint)
     card = (dest / "README.md").read_text()
     assert "with its far-goal graph" in card and f"({config['graph_built']['num_nodes']} nodes" in card
     assert "| 100 | 100 | 100 | 100 | 100 | **99.6** |" in card  # the layer's evaluation, not NEaR's
@@ -347,12 +352,7 @@ def test_a_near_landmarks_release_keeps_distance_and_landmarks_and_states_the_la
     assert any(k.startswith("distance.") for k in weights)
     loaded = get_policy_class("near_landmarks").from_pretrained(dest)
     assert loaded.config.landmarks_built.num_landmarks == 40
-    observations = release.golden_observations()
-    assert torch.allclose(
-        torch.tensor(release.actions_at(dest, observations)),
-        torch.tensor(release.actions_at(source, observations)),
-        atol=1e-6,
-    )
+    assert _acts_alike(dest, source)
     card = (dest / "README.md").read_text()
     assert "with a learned far-goal distance" in card and "40 landmark frames" in card
     assert "| 61 | 62 | 63 | 64 | 65 | **63.0** |" in card  # the layer's evaluation, not NEaR's
