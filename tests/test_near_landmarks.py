@@ -97,36 +97,6 @@ def test_landmarks_are_drawn_among_frames_whose_objects_rest():
     assert len(pick_landmarks(memory.states, 5, seed=0, among=rest)) == 5
 
 
-def test_the_stall_gate_hands_a_landmark_only_after_patience_and_holds_it_until_reached():
-    from lerobot_near.policies.near_landmarks.landmarks import THE_GOAL, StallGate
-
-    gate = StallGate(batch=2, patience=2, hold=3, arrival=5.0, min_gain=10.0)
-    far = np.full(2, np.inf)  # nothing held yet
-    # row 0 makes progress at every call, row 1 is stuck at 200
-    assert not gate.update(np.array([300.0, 200.0]), far).any()
-    assert not gate.update(np.array([280.0, 200.0]), far).any()
-    need = gate.update(np.array([260.0, 195.0]), far)  # 195 is not a new low by 10: row 1's second stale call
-    assert need.tolist() == [False, True]
-    sub = gate.assign(np.flatnonzero(need), np.array([7]))
-    assert sub.tolist() == [THE_GOAL, 7]
-    # held while not reached, whatever d(s, g) does; released once within arrival
-    assert gate.update(np.array([240.0, 400.0]), np.array([np.inf, 40.0])).tolist() == [False, False]
-    assert gate.assign(np.zeros(0, dtype=int), np.zeros(0, dtype=int)).tolist() == [THE_GOAL, 7]
-    gate.update(np.array([220.0, 150.0]), np.array([np.inf, 4.0]))
-    assert gate.assign(np.zeros(0, dtype=int), np.zeros(0, dtype=int)).tolist() == [THE_GOAL, THE_GOAL]
-    # after the release its patience counts from the present cost-to-go (150), and a landmark never reached
-    # is given up after `hold` calls
-    assert not gate.update(np.array([200.0, 150.0]), far).any()
-    need = gate.update(np.array([180.0, 150.0]), far)
-    assert need.tolist() == [False, True]
-    gate.assign(np.array([1]), np.array([3]))
-    for _ in range(2):
-        gate.update(np.array([160.0, 150.0]), np.array([np.inf, 50.0]))
-        assert gate.assign(np.zeros(0, dtype=int), np.zeros(0, dtype=int))[1] == 3
-    gate.update(np.array([140.0, 150.0]), np.array([np.inf, 50.0]))
-    assert gate.assign(np.zeros(0, dtype=int), np.zeros(0, dtype=int))[1] == THE_GOAL
-
-
 def _config(**kw) -> NEaRLandmarksConfig:
     settings = dict(
         landmark_count=1000,
@@ -209,27 +179,6 @@ def test_a_landmark_chain_reaches_a_goal_that_no_window_holds(landmarks_policy):
     assert landmark < 0 and hops >= 5
     assert _true_steps(policy, stats, state, goal) <= 1.5 * reach  # handed the goal once it is near
     assert costs[-1] < costs[0] / 4 and all(b < a + 10 for a, b in zip(costs, costs[1:], strict=False))
-
-
-def test_with_patience_a_stalled_policy_is_handed_a_landmark_and_the_goal_once_it_is_there(landmarks_policy):
-    policy, _, _ = landmarks_policy
-    memory, cfg = policy.memory, policy.config
-    state, goal = memory.states[:1].clone(), memory.states[299:300].clone()
-    saved = cfg.landmark_patience_calls
-    cfg.landmark_patience_calls = 2
-    try:
-        policy.reset()
-        subgoals = [int(policy.planning_goal(state, goal)[1]["subgoal_landmark"][0]) for _ in range(3)]
-        assert subgoals[:2] == [-1, -1] and subgoals[2] >= 0  # the goal while patient, then a landmark
-        landmark = subgoals[2]
-        assert int(policy.planning_goal(state, goal)[1]["subgoal_landmark"][0]) == landmark  # held
-        there = policy.landmark_states[landmark : landmark + 1].clone()
-        assert int(policy.planning_goal(there, goal)[1]["subgoal_landmark"][0]) == -1  # reached: the goal
-        policy.reset()  # a new rollout starts patient again
-        assert int(policy.planning_goal(state, goal)[1]["subgoal_landmark"][0]) == -1
-    finally:
-        cfg.landmark_patience_calls = saved
-        policy.reset()
 
 
 def test_save_load_plans_from_the_checkpoint_alone(landmarks_policy):

@@ -67,12 +67,6 @@ class NEaRLandmarksConfig(NEaRConfig):
     landmark_neighbors: int = 16
     # Run time: a landmark is handed only if it is this many steps nearer the goal than the state.
     landmark_min_gain: float = 10.0
-    # Run time: 0 chooses a landmark at every call. N > 0 hands the goal itself until its cost-to-go has made
-    # no new low (by landmark_min_gain) for N calls, then holds the chosen landmark until NEaR is within
-    # landmark_arrival_steps of it, or for landmark_hold_calls calls (landmarks.py, StallGate).
-    landmark_patience_calls: int = 0
-    landmark_hold_calls: int = 8
-    landmark_arrival_steps: float = 10.0
     landmarks_built: LandmarksBuild | None = None
 
     def __post_init__(self):
@@ -95,12 +89,6 @@ class NEaRLandmarksConfig(NEaRConfig):
             raise ConfigError(
                 f"landmark_reach_steps must be > 0, landmark_neighbors >= 1 and landmark_min_gain >= 0, got "
                 f"{self.landmark_reach_steps}, {self.landmark_neighbors} and {self.landmark_min_gain}."
-            )
-        if min(self.landmark_patience_calls, self.landmark_hold_calls - 1, self.landmark_arrival_steps) < 0:
-            raise ConfigError(
-                "landmark_patience_calls must be >= 0 (0: a landmark at every call), landmark_hold_calls "
-                f">= 1 and landmark_arrival_steps >= 0, got {self.landmark_patience_calls}, "
-                f"{self.landmark_hold_calls} and {self.landmark_arrival_steps}."
             )
 
     def set_dataset_feature_metadata(self, features: dict) -> None:

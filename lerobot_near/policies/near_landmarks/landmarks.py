@@ -7,7 +7,9 @@ the candidate nearest the goal by the object-goal distance d(w, g), if it is nea
 ``min_gain`` steps; otherwise, or once the goal is within reach, NEaR is handed the goal.
 
 A Dijkstra over landmark edges of short learned hops was measured first and dropped: its edges left most
-held-out pairs without a path (benchmarks/reports/cpu-1h/far_goal.md, section 10; its code is at 9bacee4).
+held-out pairs without a path (benchmarks/reports/cpu-1h/far_goal.md, section 10; its code is at 9bacee4). So
+was a gate that handed the goal itself until d(s, g) stalled, then held a landmark until reached (section 11;
+its code is at 48a1315).
 """
 
 from __future__ import annotations
@@ -58,42 +60,3 @@ def choose_subgoal(
     score = to_goal[candidates] + np.maximum(from_state[candidates] - reach, 0.0)
     best = int(candidates[np.argmin(score)])
     return best if to_goal[best] + min_gain <= direct else THE_GOAL
-
-
-class StallGate:
-    """When to hand NEaR a landmark at all, per env of a batch (``landmark_patience_calls`` > 0).
-
-    NEaR plans toward the goal itself while its cost-to-go d(s, g) keeps making new lows (by ``min_gain``);
-    after ``patience`` calls without one, a landmark is chosen (``choose_subgoal``) and held until NEaR is
-    within ``arrival`` steps of it or ``hold`` calls have passed; then the goal is handed again. So a goal
-    NEaR's own window reaches is not detoured, and a held subgoal is a stop, not a direction that moves on at
-    every call.
-    """
-
-    def __init__(self, batch: int, patience: int, hold: int, arrival: float, min_gain: float):
-        self.patience, self.hold, self.arrival, self.min_gain = patience, hold, arrival, min_gain
-        self.best = np.full(batch, np.inf)  # the lowest d(s, g) since the goal was last handed
-        self.stale = np.zeros(batch, dtype=np.int64)  # calls since that low
-        self.held = np.full(batch, THE_GOAL, dtype=np.int64)  # the landmark held, per env
-        self.held_for = np.zeros(batch, dtype=np.int64)  # calls it has been held, this one included
-
-    def update(self, direct: np.ndarray, to_held: np.ndarray) -> np.ndarray:
-        """One call's d(s, g) (``direct``) and d(s, w) to the held landmark (``to_held``, any value where
-        none is held) -> the rows that have stalled and need a landmark chosen. Rows whose landmark is
-        reached or held long enough get the goal back and start their patience from the present d(s, g)."""
-        holding = self.held != THE_GOAL
-        done = holding & ((to_held <= self.arrival) | (self.held_for >= self.hold))
-        self.held[done] = THE_GOAL
-        self.best[done], self.stale[done] = direct[done], 0
-        free = self.held == THE_GOAL
-        better = free & ~done & (direct <= self.best - self.min_gain)
-        self.best[better], self.stale[better] = direct[better], 0
-        self.stale[free & ~done & ~better] += 1
-        return free & (self.stale >= self.patience)
-
-    def assign(self, rows: np.ndarray, chosen: np.ndarray) -> np.ndarray:
-        """Hold the landmarks ``chosen`` for ``rows`` (``THE_GOAL`` where none was nearer the goal: its
-        patience starts again) -> every row's subgoal for this call."""
-        self.held[rows], self.stale[rows], self.held_for[rows] = chosen, 0, 0
-        self.held_for[self.held != THE_GOAL] += 1
-        return self.held.copy()

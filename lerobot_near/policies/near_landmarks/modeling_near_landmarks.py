@@ -33,7 +33,6 @@ from lerobot_near.policies.near_landmarks.configuration_near_landmarks import (
 )
 from lerobot_near.policies.near_landmarks.landmarks import (
     THE_GOAL,
-    StallGate,
     choose_subgoal,
     pick_landmarks,
     resting_frames,
@@ -239,52 +238,22 @@ class NEaRLandmarksPolicy(NEaRPolicy):
             self._to_goal[key] = steps.float().cpu().numpy()
         return self._to_goal[key]
 
-    def reset(self):
-        super().reset()
-        self._gate: StallGate | None = None  # per-env patience and held landmarks of this rollout
-
-    def _subgoals(self, state: Tensor, goal: Tensor, direct: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """HIQL's choice (landmarks.py) for ``rows``: a landmark index, or THE_GOAL, per row."""
+    def _subgoals(self, state: Tensor, goal: Tensor, direct: np.ndarray) -> np.ndarray:
+        """HIQL's choice (landmarks.py) per row: a landmark index, or THE_GOAL."""
         cfg = self.config
-        if len(rows) == 0:
-            return np.zeros(0, dtype=np.int64)
-        index = torch.as_tensor(rows, device=state.device)
-        from_state = self.distance.pairwise(state[index], self.landmark_states, objects_only=False)
-        from_state = from_state.cpu().numpy()
+        from_state = self.distance.pairwise(state, self.landmark_states, objects_only=False).cpu().numpy()
         picks = [
             choose_subgoal(
-                from_state[i],
-                self._landmarks_to_goal(goal[r]),
-                float(direct[r]),
+                from_state[b],
+                self._landmarks_to_goal(goal[b]),
+                float(direct[b]),
                 cfg.landmark_reach_steps,
                 cfg.landmark_neighbors,
                 cfg.landmark_min_gain,
             )
-            for i, r in enumerate(rows)
+            for b in range(len(state))
         ]
         return np.array(picks, dtype=np.int64)
-
-    def _gated_subgoals(self, state: Tensor, goal: Tensor, direct: np.ndarray) -> np.ndarray:
-        """A landmark only where NEaR has stalled toward the goal, held until reached (``StallGate``)."""
-        cfg = self.config
-        if self._gate is None or len(self._gate.held) != len(state):
-            self._gate = StallGate(
-                len(state),
-                cfg.landmark_patience_calls,
-                cfg.landmark_hold_calls,
-                cfg.landmark_arrival_steps,
-                cfg.landmark_min_gain,
-            )
-        gate = self._gate
-        to_held = np.full(len(state), np.inf)
-        holding = np.flatnonzero(gate.held != THE_GOAL)
-        if len(holding):
-            rows = torch.as_tensor(holding, device=state.device)
-            marks = self.landmark_states[torch.as_tensor(gate.held[holding], device=state.device)]
-            steps = self.distance(state[rows], marks, objects_only=True)
-            to_held[holding] = steps.cpu().numpy()
-        rows = np.flatnonzero(gate.update(direct, to_held) & (direct > cfg.landmark_reach_steps))
-        return gate.assign(rows, self._subgoals(state, goal, direct, rows))
 
     def planning_goal(self, state: Tensor, goal: Tensor) -> tuple[Tensor, dict]:
         """(B, D) normalized state and goal -> the goal NEaR plans toward per row (the episode's goal when it
@@ -299,10 +268,7 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         with torch.inference_mode(False), torch.no_grad():
             state, goal = state.float().clone(), goal.float().clone()
             direct = self.distance(state, goal, objects_only=True).cpu().numpy()
-            if cfg.landmark_patience_calls > 0:
-                sub = self._gated_subgoals(state, goal, direct)
-            else:
-                sub = self._subgoals(state, goal, direct, np.arange(len(state)))
+            sub = self._subgoals(state, goal, direct)
         marks = self.landmark_states
         target = goal  # a copy already (above)
         far = np.flatnonzero(sub != THE_GOAL)
