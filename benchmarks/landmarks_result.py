@@ -16,7 +16,7 @@ import re
 from datetime import datetime
 from pathlib import Path
 
-LOG_TIME = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) .*step:(\d+)")
+LOG_TIME = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) \S+ step:(\d+) ")
 
 
 def pooled(evaluations: list[dict]) -> dict:
@@ -29,11 +29,13 @@ def pooled(evaluations: list[dict]) -> dict:
     return {"episodes_per_task": n, "per_task": per_task, "overall": sum(per_task.values()) / len(per_task)}
 
 
-def training_wall_s(log: str) -> float:
-    """Seconds between the first and the last step line of lerobot-train's log, scaled to all its steps."""
-    stamps = [(datetime.fromisoformat(t), int(s)) for t, s in LOG_TIME.findall(log)]
-    (t0, s0), (t1, s1) = stamps[0], stamps[-1]
-    return (t1 - t0).total_seconds() * s1 / (s1 - s0)
+def training_wall_s(log: str, steps: int) -> float:
+    """Seconds of a ``steps``-step lerobot-train run from its log: from its first step line (LeRobot writes
+    the step exactly below 1 000, as "12K" above) to its last, the final step's, scaled to all ``steps``."""
+    (t0, s0), *_ = LOG_TIME.findall(log)
+    last = re.findall(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) \S+ step:", log)[-1]
+    seconds = (datetime.fromisoformat(last) - datetime.fromisoformat(t0)).total_seconds()
+    return seconds * steps / (steps - int(s0))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -54,6 +56,9 @@ def main(argv: list[str] | None = None) -> dict:
     evaluations = [json.loads(Path(e).read_text()) for e in files]
     policy = train["policy"]
     flags = {k: policy[k] for k in ("near_weights_path", "distance_max_steps", "use_ema", "energy_grad")}
+    near = Path(flags["near_weights_path"]).resolve()
+    if near.is_relative_to(Path.cwd()):  # the card names the repo's own checkpoint as a user sees it
+        flags["near_weights_path"] = str(near.relative_to(Path.cwd()))
     result = json.loads(Path(args.near_result).read_text())
     result["near_landmarks"] = {
         "final": pooled(evaluations),
@@ -63,7 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
         ],
         "steps": train["steps"],
         "seed": train["seed"],
-        "train_wall_s": training_wall_s(log),
+        "train_wall_s": training_wall_s(log, train["steps"]),
         "machine": args.machine,
         "revision": args.revision,
         "command": "lerobot-train --policy.type=near_landmarks "

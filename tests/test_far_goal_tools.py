@@ -1,4 +1,5 @@
-"""The oracle sequencer of benchmarks/oracle_steps.py: which cube OGBench's oracle is handed next."""
+"""The oracle sequencer of benchmarks/oracle_steps.py (which cube OGBench's oracle is handed next), and
+benchmarks/landmarks_result.py's pooling of a layer's evaluations."""
 
 from __future__ import annotations
 
@@ -30,3 +31,17 @@ def test_a_swap_first_moves_one_cube_out_of_the_way():
     pos[cube] = target
     follow, goal = next_move(pos, goals, TABLE)
     assert follow != cube and np.allclose(goal, goals[follow])  # the other cube's goal is free now
+
+
+def test_a_layer_result_pools_its_evaluations_and_reads_the_training_time_from_the_log():
+    from benchmarks.landmarks_result import pooled, training_wall_s
+
+    a = {"n_episodes_per_task": 50, "success_per_task": {"1": 100.0, "2": 60.0}}
+    b = {"n_episodes_per_task": 50, "success_per_task": {"1": 90.0, "2": 40.0}}
+    assert pooled([a, b]) == {"episodes_per_task": 100, "per_task": {"1": 95.0, "2": 50.0}, "overall": 72.5}
+    log = (
+        "Training: 2%|x| 200/1200 [00:10]INFO 2026-12-24 06:00:00 ot_train.py:641 step:200 smpl:2K\n"
+        "INFO 2026-12-24 06:01:00 ot_train.py:641 step:400 smpl:3K\n"
+        "Training: 99%INFO 2026-12-24 06:05:00 ot_train.py:641 step:1K smpl:9K\n"
+    )
+    assert training_wall_s(log, steps=1200) == 300 * 1200 / 1000  # 1 000 steps in 5 min, scaled to 1 200
