@@ -23,6 +23,7 @@ RELEASES = [
     "near-graph-cube-double-play",
     "near-graph-puzzle-3x3-play",
     "near-graph-scene-play",
+    "near-landmarks-cube-double-play",
 ]
 GOLDEN = Path(__file__).parent / "golden"
 
@@ -38,7 +39,7 @@ def test_shipped_checkpoint_gives_the_stored_actions(name):
     assert sum(f.stat().st_size for f in folder.iterdir()) < 5 * 2**20
 
 
-HUB_LOADED = [*RELEASES[:2], "near-graph-puzzle-3x3-play"]  # NEaR, and with its graph
+HUB_LOADED = [*RELEASES[:2], "near-graph-puzzle-3x3-play", "near-landmarks-cube-double-play"]  # NEaR, layers
 
 
 @pytest.mark.slow

@@ -325,6 +325,7 @@ def test_a_near_landmarks_release_keeps_distance_and_landmarks_and_states_the_la
         **tiny_near_settings(), landmark_count=40, distance_hidden_dims=(32, 32), distance_batch_size=64
     )
     policy = make_policy(cfg, ds_meta=ds.meta)
+    policy.config.near_weights_path = "/the/training/machine/near"  # as a run over a fixed NEaR records it
     pre, post = make_pre_post_processors(cfg, dataset_stats=ds.meta.stats)
     train(policy, pre, ds, steps=3)
     source = tmp_path / "pretrained_model"
@@ -352,6 +353,7 @@ def test_a_near_landmarks_release_keeps_distance_and_landmarks_and_states_the_la
     assert any(k.startswith("distance.") for k in weights)
     loaded = get_policy_class("near_landmarks").from_pretrained(dest)
     assert loaded.config.landmarks_built.num_landmarks == 40
+    assert loaded.config.near_weights_path is None  # a training machine's path is not shipped
     assert _acts_alike(dest, source)
     card = (dest / "README.md").read_text()
     assert "with a learned far-goal distance" in card and "40 landmark frames" in card

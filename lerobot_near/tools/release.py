@@ -137,6 +137,8 @@ def build_release(cfg: ReleaseConfig) -> Path:
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
+    if getattr(policy.config, "near_weights_path", None):  # where training read a fixed NEaR: not shipped
+        policy.config.near_weights_path = None
     with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
         tmp.mkdir()
         save_beside_processors(policy, src, tmp)
