@@ -16,7 +16,7 @@ import re
 from datetime import datetime
 from pathlib import Path
 
-LOG_TIME = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) \S+ step:(\d+) ")
+LOG_STEP = re.compile(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) \S+ step:(\S+) ")  # its time and step
 
 
 def pooled(evaluations: list[dict]) -> dict:
@@ -32,9 +32,9 @@ def pooled(evaluations: list[dict]) -> dict:
 def training_wall_s(log: str, steps: int) -> float:
     """Seconds of a ``steps``-step lerobot-train run from its log: from its first step line (LeRobot writes
     the step exactly below 1 000, as "12K" above) to its last, the final step's, scaled to all ``steps``."""
-    (t0, s0), *_ = LOG_TIME.findall(log)
-    last = re.findall(r"INFO (\d{4}-\d\d-\d\d \d\d:\d\d:\d\d) \S+ step:", log)[-1]
-    seconds = (datetime.fromisoformat(last) - datetime.fromisoformat(t0)).total_seconds()
+    lines = LOG_STEP.findall(log)
+    (t0, s0), (t1, _) = lines[0], lines[-1]
+    seconds = (datetime.fromisoformat(t1) - datetime.fromisoformat(t0)).total_seconds()
     return seconds * steps / (steps - int(s0))
 
 
@@ -69,6 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
         "steps": train["steps"],
         "seed": train["seed"],
         "train_wall_s": training_wall_s(log, train["steps"]),
+        "use_amp": policy["use_amp"],  # the evaluations ran with the checkpoint's own setting
         "machine": args.machine,
         "revision": args.revision,
         "command": "lerobot-train --policy.type=near_landmarks "

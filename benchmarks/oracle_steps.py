@@ -34,46 +34,28 @@ def cube_targets(u) -> tuple[np.ndarray, np.ndarray]:
 def next_move(pos: np.ndarray, goals: np.ndarray, table: np.ndarray) -> tuple[int, np.ndarray] | None:
     """The next (cube, target) for the oracle, or None when every cube is at its goal. ``table``: candidate
     free spots (M, 3) for a cube moved out of the way."""
-    n = len(pos)
     placed = np.linalg.norm(pos - goals, axis=1) <= SUCCESS_RADIUS
     if placed.all():
         return None
 
-    def covered(i):  # another cube stands on cube i
-        return any(
-            j != i and pos[j, 2] > pos[i, 2] + 0.01 and np.linalg.norm(pos[j, :2] - pos[i, :2]) < BASE_RADIUS
-            for j in range(n)
-        )
+    def apart(a, b):  # (N, N) x-y distance from a's row j to b's row i
+        return np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=2)
 
-    def spot_free(i):  # nothing but what belongs there occupies cube i's goal, and its base is in place
-        for j in range(n):
-            if j != i and np.linalg.norm(pos[j, :2] - goals[i, :2]) < 2 * BASE_RADIUS:
-                if pos[j, 2] >= goals[i, 2] - 0.01 or not placed[j]:
-                    return False
-        if goals[i, 2] > 0.03:  # a stacked goal: its base must be placed already
-            base = [
-                j
-                for j in range(n)
-                if j != i and placed[j] and np.linalg.norm(goals[j, :2] - goals[i, :2]) < BASE_RADIUS
-            ]
-            return bool(base)
-        return True
-
-    pending = [i for i in range(n) if not placed[i] and not covered(i)]
-    ready = sorted((i for i in pending if spot_free(i)), key=lambda i: goals[i, 2])
-    if ready:
-        return ready[0], goals[ready[0]]
+    other = ~np.eye(len(pos), dtype=bool)
+    # cube i is covered when another cube stands on it
+    covered = (other & (apart(pos, pos) < BASE_RADIUS) & (pos[:, None, 2] > pos[None, :, 2] + 0.01)).any(0)
+    on_goal = other & (apart(pos, goals) < 2 * BASE_RADIUS)  # cube j stands on (or by) cube i's goal spot
+    in_the_way = on_goal & ((pos[:, None, 2] >= goals[None, :, 2] - 0.01) | ~placed[:, None])
+    stacked = goals[:, 2] > 0.03  # a stacked goal needs its base placed first
+    base_placed = (other & (apart(goals, goals) < BASE_RADIUS) & placed[:, None]).any(0)
+    pending = ~placed & ~covered
+    ready = np.flatnonzero(pending & ~in_the_way.any(0) & (~stacked | base_placed))
+    if len(ready):
+        first = int(ready[np.argmin(goals[ready, 2])])  # bottom layers first
+        return first, goals[first]
     # blocked (a swap, or a cube on another's spot): the blocking top cube goes to the freest table spot
-    blocking = [
-        j
-        for j in range(n)
-        if not covered(j)
-        and any(
-            i != j and not placed[i] and np.linalg.norm(pos[j, :2] - goals[i, :2]) < 2 * BASE_RADIUS
-            for i in range(n)
-        )
-    ]
-    mover = blocking[0] if blocking else pending[0]
+    blocking = np.flatnonzero(~covered & (on_goal & ~placed[None, :]).any(1))
+    mover = int(blocking[0]) if len(blocking) else int(np.flatnonzero(pending)[0])
     others = np.concatenate([np.delete(pos, mover, 0), goals])
     clearance = np.min(np.linalg.norm(table[:, None, :2] - others[None, :, :2], axis=2), axis=1)
     return mover, table[int(np.argmax(clearance))]
@@ -82,12 +64,12 @@ def next_move(pos: np.ndarray, goals: np.ndarray, table: np.ndarray) -> tuple[in
 def run_episode(env, oracle, task_id: int, seed: int, max_steps: int, table: np.ndarray) -> int | None:
     """Env steps until OGBench's success with the oracle sequenced as above; None if not within max_steps."""
     u = env.unwrapped
+    np.random.seed(seed)  # the oracles draw their keyframes and final poses from the global generator
     ob, info = env.reset(seed=seed, options=dict(task_id=task_id))
     target, steps = None, 0
     while steps < max_steps:
-        pos, goals = cube_targets(u)
         if target is None or oracle.done:
-            move = next_move(pos, goals, table)
+            move = next_move(*cube_targets(u), table)
             if move is None:
                 return steps
             target = move

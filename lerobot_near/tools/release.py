@@ -87,7 +87,13 @@ def load_released(path_or_repo_id: str):
 
 def layer_result(result: dict, layer: str = "near_graph") -> dict:
     """A NEaR run's result as its far-goal layer's: the run, with the layer stage's final evaluation."""
-    return {**result, "method": layer, "final": result[layer]["final"]}
+    stage = result[layer]
+    return {
+        **result,
+        "method": layer,
+        "final": stage["final"],
+        "use_amp": stage.get("use_amp", result.get("use_amp")),
+    }
 
 
 def inference_only(policy):
@@ -137,7 +143,7 @@ def build_release(cfg: ReleaseConfig) -> Path:
     # no fixed device: LeRobot picks the best one where it is loaded (CUDA if any)
     policy.config.device = None
     policy.config.use_amp = False  # bf16 autocast pays off only on CPUs with native bf16: opt in at eval time
-    if getattr(policy.config, "near_weights_path", None):  # where training read a fixed NEaR: not shipped
+    if hasattr(policy.config, "near_weights_path"):  # where training read a fixed NEaR: not shipped
         policy.config.near_weights_path = None
     with atomic_outputs([dest], cfg.overwrite, is_release_folder, "a release folder") as (tmp,):
         tmp.mkdir()
@@ -327,7 +333,7 @@ def model_card(
     dataset = (result or {}).get("dataset", "play" if "play" in name else "noisy")
     # cube-single's benchmark datasets are named by type alone (play, noisy); the suite's by OGBench's name
     dataset_name = dataset if dataset.startswith(task.suite) else f"{task.suite}-{dataset}"
-    layer = config.type == "near_graph"
+    graph = config.type == "near_graph"
     landmarks = config.type == "near_landmarks"
     title = {"near_graph": " with its far-goal graph", "near_landmarks": " with a learned far-goal distance"}
     lines = [
@@ -359,7 +365,7 @@ def model_card(
         lines += ["", planning_line(planning)]
     if episodes:
         lines += ["", steps_line(episodes)]
-    if layer:
+    if graph:
         lines += [
             "",
             f"Far-goal layer (`near_graph`): a graph over the training data's goal-space configurations "
@@ -383,31 +389,8 @@ def model_card(
             f"nearest) that lies nearest the goal, if {config.landmark_min_gain:g}+ steps nearer than the "
             "state; NEaR itself plans unchanged.",
         ]
-    if result and landmarks:
-        stage = result["near_landmarks"]
-        lines += [
-            "",
-            f"## Success (OGBench protocol, {result['final'].get('episodes_per_task')} episodes per task)",
-            "",
-            "| task 1 | task 2 | task 3 | task 4 | task 5 | overall |",
-            "|---|---|---|---|---|---|",
-            "| "
-            + " | ".join(f"{result['final']['per_task'][str(t)]:.0f}" for t in range(1, 6))
-            + f" | **{result['final']['overall']:.1f}** |",
-            "",
-            "## Training",
-            "",
-            f"- NEaR: seed {result['seed']}, {result['steps']} steps x batch {result['batch_size']} "
-            f"(budget `{result.get('budget', '?')}`, revision `{result.get('revision', '?')}`), held fixed.",
-            f"- The distance: {stage['steps']} steps x {config.distance_batch_size} pairs, "
-            f"{stage['train_wall_s'] / 60:.0f} min of one core on {stage['machine']}, revision "
-            f"`{stage['revision']}`, seed {stage['seed']}: `{stage['command']}`.",
-        ]
-        return "\n".join(lines) + "\n"
     if result:
         final = result["final"]
-        machine = result.get("machine", {})
-        wall = result.get("train_wall_s")
         tasks = " | ".join(f"{final['per_task'][str(t)]:.0f}" for t in range(1, 6))
         lines += [
             "",
@@ -422,18 +405,39 @@ def model_card(
             "",
             f"- Data: {facts.get('data', dataset_name)}, collected offline with OGBench's scripted oracles "
             "and protocol (`lerobot-near-collect`).",
-            f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
-            + (f", {wall / 60:.0f} min of training" if wall else "")
-            + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
-            f"{result.get('threads') or 'default'} torch thread(s), "
-            f"bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
-            f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}"
-            + (f"; recipe: {_recipe(result['policy_recipe'])}." if result.get("policy_recipe") else "."),
-            f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
-            f"--datasets={dataset} --methods=near --seeds={result['seed']}`"
-            + (" (its near_graph stage builds the layer over the run's last checkpoint)." if layer else ""),
         ]
+        lines += _distance_training(result, config) if landmarks else _near_training(result, dataset, graph)
     return "\n".join(lines) + "\n"
+
+
+def _near_training(result: dict, dataset: str, graph: bool) -> list[str]:
+    """The card's lines on a NEaR run (the one benchmarks.run_benchmark made, and its graph stage)."""
+    machine = result.get("machine", {})
+    wall = result.get("train_wall_s")
+    return [
+        f"- Budget `{result.get('budget', '?')}`: {result['steps']} steps x batch {result['batch_size']}"
+        + (f", {wall / 60:.0f} min of training" if wall else "")
+        + f" on {machine.get('cpu_model', '?')} ({', '.join(machine.get('cpu_flags', []))}), "
+        f"{result.get('threads') or 'default'} torch thread(s), "
+        f"bf16 autocast {'on' if result.get('use_amp') else 'off'}.",
+        f"- Revision: `{result.get('revision', '?')}`, seed {result['seed']}"
+        + (f"; recipe: {_recipe(result['policy_recipe'])}." if result.get("policy_recipe") else "."),
+        f"- Reproduce: `python -m benchmarks.run_benchmark --budget={result.get('budget', 'cpu-1h')} "
+        f"--datasets={dataset} --methods=near --seeds={result['seed']}`"
+        + (" (its near_graph stage builds the layer over the run's last checkpoint)." if graph else ""),
+    ]
+
+
+def _distance_training(result: dict, config) -> list[str]:
+    """The card's lines on a near_landmarks release: the fixed NEaR's run, then the distance's training."""
+    stage = result["near_landmarks"]
+    return [
+        f"- NEaR: seed {result['seed']}, {result['steps']} steps x batch {result['batch_size']} "
+        f"(budget `{result.get('budget', '?')}`, revision `{result.get('revision', '?')}`), held fixed.",
+        f"- The distance: {stage['steps']} steps x {config.distance_batch_size} pairs, "
+        f"{stage['train_wall_s'] / 60:.0f} min of one core on {stage['machine']}, revision "
+        f"`{stage['revision']}`, seed {stage['seed']}: `{stage['command']}`.",
+    ]
 
 
 def push_release(folder: Path, repo_id: str, private: bool = False) -> str:

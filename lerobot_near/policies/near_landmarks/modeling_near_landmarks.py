@@ -67,6 +67,7 @@ NEAR_SETTINGS = (
 # near_weights_path's dataset may be a collection of the same data on another host: its statistics within this
 # fraction of the checkpoint's std (cube-double-play collected on two EPYC hosts: 0.017 on the mean).
 SAME_DATA_WITHIN_STD = 0.05
+REST_STILL = 0.05  # a landmark's objects at rest: within this fraction of their arrival radius (landmarks.py)
 GOALS_KEPT = 256  # the landmarks' distances to this many goals are kept (one lerobot-eval batch has 10)
 NEAR_PARTS = ("energy.", "inverse_dynamics.", "ema.", "log_step_size", "ema_updates", "optimizer_updates")
 
@@ -123,12 +124,12 @@ class NEaRLandmarksPolicy(NEaRPolicy):
         cfg, frames = self.config, self.config.landmark_rest_frames
         among = None
         if frames:
-            among = resting_frames(self.memory, cfg.goal_dims, 0.05 * self._pairs.tolerance, frames)
-            if int(among.sum()) < cfg.landmark_count:
+            among = resting_frames(self.memory, cfg.goal_dims, REST_STILL * self._pairs.tolerance, frames)
+            if (resting := int(among.sum())) < cfg.landmark_count:
                 logger.warning(
                     "near_landmarks: %d frames rest %d frames, fewer than landmark_count=%d: landmarks are "
                     "drawn among all frames",
-                    int(among.sum()),
+                    resting,
                     frames,
                     cfg.landmark_count,
                 )
